@@ -76,6 +76,8 @@ mod wgpu_vs_ndarray {
     use burn::tensor::{Bool, Tensor, TensorData};
     use m2dm_core::MotionLayout;
     use m2dm_core::kinematics_tensor::recover_from_ric;
+    use m2dm_core::text::TextFeatures;
+    use m2dm_diffusion::DenoiserConfig;
     use m2dm_vq::VqVaeConfig;
 
     use crate::common::equivalence::{self as eq, Tolerance, assert_close, assert_equivalent};
@@ -189,6 +191,74 @@ mod wgpu_vs_ndarray {
             build: |device| VqVaeConfig::tiny(24).init(device).expect("a valid config"),
             run: |model, device| {
                 model.forward(Tensor::from_data(x.clone(), device), &[64, 40]).expect("a valid batch").reconstruction
+            },
+        );
+    }
+
+    /// The tiny denoiser (m2dm-diffusion, 2 blocks, width 64, K = 12) on 3 sequences of 12 tokens holding codes,
+    /// `[PAD]` and `[MASK]`, at steps 3, 87 and 50, with a text context of 6 tokens: row 1's caption is padded after
+    /// 3 tokens, row 2's text is dropped (the null context). Output: log p(x0) `[3, 12, 13]`.
+    /// Measured on lavapipe: max |diff| 4.8e-7 (log-probabilities near −2.6, two f32 ulps); tolerance 1e-5.
+    #[test]
+    fn denoiser_tiny_with_text_context() {
+        let text = eq::pseudo_random([3, 6, 16], 17);
+        let pad = TensorData::new((0..18).map(|i| (9..12).contains(&i)).collect::<Vec<bool>>(), [3, 6]);
+        let ids = TensorData::new((0..36).map(|i| ((i * 7) % 14) as i64).collect::<Vec<i64>>(), [3, 12]);
+        let steps = TensorData::new(vec![3i64, 87, 50], [3]);
+        let drop = TensorData::new(vec![false, false, true], [3]);
+        assert_equivalent!("denoiser tiny", Tolerance::abs(1e-5),
+            build: |device| DenoiserConfig::tiny(12, 16).init(device),
+            run: |model, device| {
+                let tokens = Tensor::<_, 3>::from_data(text.clone(), device);
+                let features = TextFeatures {
+                    pooled: tokens.clone().mean_dim(1).squeeze_dim::<2>(1),
+                    tokens,
+                    padding: Tensor::from_data(pad.clone(), device),
+                };
+                model.forward(
+                    Tensor::from_data(ids.clone(), device),
+                    Tensor::from_data(steps.clone(), device),
+                    &features,
+                    Tensor::from_data(drop.clone(), device),
+                )
+            },
+        );
+    }
+
+    /// The diffusion process (m2dm-diffusion `process`), K = 5 with per-code schedules (λ = 1): the posterior
+    /// p(x_{t−1} | x_t) of a soft p(x0) at steps 1, 37 and 100 for every x_t id, then q(x_t | x0), as probabilities.
+    /// Measured on lavapipe: max |diff| 6.0e-7 (probabilities up to 1); tolerance 1e-5.
+    #[test]
+    fn diffusion_posterior_and_marginal() {
+        use m2dm_diffusion::{LogSchedule, PerCodeSchedule, ScheduleConfig, posterior};
+        let schedule = PerCodeSchedule::from_priorities(&ScheduleConfig::new(), &[0.3, 0.8, 1.0, 1.5, 2.2, 1.2], 1.0)
+            .expect("valid");
+        let logits = eq::pseudo_random([3, 21, 6], 19);
+        let x_t = TensorData::new((0..63).map(|i| (i % 7) as i64).collect::<Vec<i64>>(), [3, 21]);
+        let x0 = TensorData::new((0..63).map(|i| ((i * 5) % 6) as i64).collect::<Vec<i64>>(), [3, 21]);
+        let steps = TensorData::new(vec![1i64, 37, 100], [3]);
+        assert_equivalent!("diffusion posterior", Tolerance::abs(1e-5),
+            run: |device| {
+                let log_schedule = LogSchedule::new(&schedule, device);
+                let log_x0 = burn::tensor::activation::log_softmax(Tensor::<_, 3>::from_data(logits.clone(), device), 2);
+                let t = Tensor::from_data(steps.clone(), device);
+                let p = posterior(log_x0, Tensor::from_data(x_t.clone(), device), &log_schedule.transition(t.clone()));
+                let q = log_schedule.q_xt_given_x0(Tensor::from_data(x0.clone(), device), t);
+                Tensor::cat(vec![p, q], 1).exp()
+            },
+        );
+    }
+
+    /// Categorical sampling (m2dm-diffusion `sample_categorical`): the same uniforms draw the same ids.
+    /// Measured on lavapipe: all 256 ids equal.
+    #[test]
+    fn diffusion_sample_categorical() {
+        let logits = eq::pseudo_random([4, 64, 9], 23);
+        let uniforms = eq::pseudo_random([4, 64], 29);
+        assert_equivalent!("sample_categorical", Tolerance::abs(0.0),
+            run: |device| {
+                let u = Tensor::<_, 2>::from_data(uniforms.clone(), device).abs();
+                m2dm_diffusion::sample_categorical(Tensor::from_data(logits.clone(), device).mul_scalar(3.0), u)
             },
         );
     }

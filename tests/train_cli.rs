@@ -91,3 +91,114 @@ fn train_tokenize_and_reconstruct_from_the_command_line() {
         m2dm(&["vq", "reconstruct", "--vq", s(&run), "--features", s(&fixture("012314_joints.npy")), "--out", s(&out)]);
     assert!(!o.status.success() && stderr(&o).contains("012314_joints.npy"), "{}", stderr(&o));
 }
+
+/// A finished micro VQ-VAE run on 20 synthetic clips.
+fn micro_vq(tmp: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let data = tmp.join("synth");
+    let run = tmp.join("vq");
+    let config = tmp.join("vq.json");
+    assert!(m2dm(&["data", "synth", "--out", s(&data), "--clips", "20"]).status.success());
+    micro_config(&config);
+    let o = m2dm(&["train", "vq", "--data", s(&data), "--out", s(&run), "--config", s(&config)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    (data, run)
+}
+
+#[test]
+fn train_diffusion_and_generate_from_the_command_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, vq) = micro_vq(tmp.path());
+    let run = tmp.path().join("diffusion");
+    let config = tmp.path().join("diffusion.json");
+    let micro = r#"{"batch_size": 4, "steps": 3, "warmup_steps": 1, "log_every": 1, "val_every": 3, "val_batches": 1,
+        "checkpoint_every": 2}"#;
+    std::fs::write(&config, micro).unwrap();
+
+    // Priorities for another codebook are refused before anything is written.
+    let bad_priority = tmp.path().join("PRIORITY.json");
+    std::fs::write(&bad_priority, r#"{"scores": [1.0, 1.0, 1.0], "codebook_size": 2, "measure": "self_information"}"#)
+        .unwrap();
+    let args = |extra: &[&str]| {
+        let mut a = vec!["train", "diffusion", "--vq", s(&vq), "--data", s(&data), "--out", s(&run)];
+        a.extend_from_slice(extra);
+        a.into_iter().map(str::to_owned).collect::<Vec<_>>()
+    };
+    let run_args = |extra: &[&str]| {
+        let a = args(extra);
+        m2dm(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = run_args(&["--config", s(&config), "--priority", s(&bad_priority)]);
+    assert!(!o.status.success() && stderr(&o).contains("codebook of 2 codes"), "{}", stderr(&o));
+    assert!(!run.exists());
+
+    // Training tokenises the dataset first when the VQ run has no tokens yet.
+    let o = run_args(&["--config", s(&config)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(token_path(&vq, "train").is_file() && token_path(&vq, "val").is_file());
+    for f in ["config.json", "vocabulary.json", "log.jsonl", "model.mpk", "vq/model.mpk", "vq/Mean.npy"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(summary["steps"], 3);
+    let accuracy = summary["validation"]["x0_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&accuracy));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(saved["model"]["denoiser"]["num_codes"], 32, "the codebook size is filled in from the VQ run");
+
+    // Generation with a fixed length writes every file, with the requested length.
+    let out = tmp.path().join("gen");
+    let generate = |out: &std::path::Path, extra: &[&str]| {
+        let mut a = vec!["generate", "--model", s(&run), "--text", "a person walks forward", "--out", s(out)];
+        a.extend_from_slice(extra);
+        m2dm(&a)
+    };
+    let o = generate(&out, &["--length", "16", "--steps", "5", "--seed", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(npy::read_f32(&out.join("features.npy")).unwrap().shape, vec![16, 263]);
+    assert_eq!(npy::read_f32(&out.join("joints.npy")).unwrap().shape, vec![16, 22, 3]);
+    let tokens: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("tokens.json")).unwrap()).unwrap();
+    assert_eq!(tokens["tokens"].as_array().unwrap().len(), 4);
+    assert_eq!(tokens["ids"].as_array().unwrap().len(), 49);
+    let params: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("params.json")).unwrap()).unwrap();
+    assert_eq!((params["seed"].as_u64(), params["steps"].as_u64()), (Some(3), Some(5)));
+    assert_eq!(params["text"], "a person walks forward");
+    assert_eq!(params["schedule"], "uniform");
+    assert!(out.join("motion.bvh").is_file() && out.join("motion.gif").is_file());
+
+    // The same seed gives the same tokens.
+    let again = tmp.path().join("again");
+    let o = generate(&again, &["--length", "16", "--steps", "5", "--seed", "3", "--no-render"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(out.join("tokens.json")).unwrap(),
+        std::fs::read_to_string(again.join("tokens.json")).unwrap()
+    );
+    assert!(!again.join("motion.gif").exists(), "--no-render writes no GIF");
+
+    // Several samples go to numbered folders; a free length is the model's choice.
+    let many = tmp.path().join("many");
+    let o = generate(&many, &["--steps", "3", "--count", "2", "--no-render"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for i in ["000", "001"] {
+        let f = npy::read_f32(&many.join(i).join("features.npy")).unwrap();
+        assert!(f.shape[0] >= 4 && f.shape[0].is_multiple_of(4) && f.shape[0] <= 196, "{:?}", f.shape);
+    }
+
+    // Bad requests get clear errors.
+    for (extra, needle) in [
+        (vec!["--length", "15"], "multiple of 4"),
+        (vec!["--length", "200"], "multiple of 4 frames in 4..=196"),
+        (vec!["--steps", "0"], "steps must be in 1..=100"),
+        (vec!["--count", "0"], "--count"),
+    ] {
+        let o = generate(&tmp.path().join("bad"), &extra);
+        assert!(!o.status.success() && stderr(&o).contains(needle), "{extra:?}: {}", stderr(&o));
+    }
+    let o = m2dm(&["generate", "--model", s(&run), "--text", "  ", "--out", s(&tmp.path().join("bad"))]);
+    assert!(!o.status.success() && stderr(&o).contains("text is empty"), "{}", stderr(&o));
+    let o = m2dm(&["generate", "--model", s(&vq), "--text", "a walk", "--out", s(&tmp.path().join("bad"))]);
+    assert!(!o.status.success() && stderr(&o).contains("diffusion run"), "{}", stderr(&o));
+}

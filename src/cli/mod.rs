@@ -6,10 +6,12 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod data;
+pub mod generate;
 pub mod metrics;
 pub mod motion;
 pub mod tokenize;
 pub mod train;
+pub mod train_diffusion;
 pub mod vq;
 
 /// m2dm: text to human motion with priority-centric discrete diffusion (M2DM, ICCV 2023).
@@ -32,7 +34,7 @@ pub enum Command {
     Motion(motion::MotionCommand),
     /// Metrics of precomputed embeddings: R-Precision, FID, MM-Dist, Diversity, MModality (JSON on stdout).
     Metrics(metrics::MetricsArgs),
-    /// Training: the VQ-VAE tokenizer.
+    /// Training: the VQ-VAE tokenizer, the diffusion model.
     #[command(subcommand)]
     Train(train::TrainCommand),
     /// Token ids of every clip and sub-clip of a dataset, with a trained VQ-VAE.
@@ -40,6 +42,8 @@ pub enum Command {
     /// Using a trained VQ-VAE: reconstruct a motion through its tokens, codebook usage.
     #[command(subcommand)]
     Vq(vq::VqCommand),
+    /// Generate motion from text with a trained diffusion model: features, joints, tokens, BVH and GIF.
+    Generate(generate::GenerateArgs),
 }
 
 /// Run a parsed command line. `Ok(code)` is the process exit code (a check that found problems
@@ -52,5 +56,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(cmd) => train::run(cmd),
         Command::Tokenize(args) => tokenize::run(args),
         Command::Vq(cmd) => vq::run(cmd),
+        Command::Generate(args) => generate::run(args),
     }
 }

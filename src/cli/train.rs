@@ -18,6 +18,8 @@ use crate::progress::Bar;
 pub enum TrainCommand {
     /// Train the VQ-VAE motion tokenizer (paper §3.1) on a dataset directory.
     Vq(TrainVqArgs),
+    /// Train the text-conditioned discrete diffusion model (paper §3.2) on the tokens of a VQ-VAE run.
+    Diffusion(crate::cli::train_diffusion::TrainDiffusionArgs),
 }
 
 /// Model and optimiser presets.
@@ -66,6 +68,7 @@ pub struct TrainVqArgs {
 pub fn run(cmd: TrainCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         TrainCommand::Vq(args) => train_vq(args),
+        TrainCommand::Diffusion(args) => crate::cli::train_diffusion::run(args),
     }
 }
 

@@ -66,6 +66,12 @@ pub enum Error {
         /// Why.
         problem: String,
     },
+    /// A caption given to a text encoder has no words (it is empty after trimming, or only punctuation).
+    #[error("caption {index} is empty: it has no words (letters or digits)")]
+    EmptyCaption {
+        /// 0-based index of the caption in the batch.
+        index: usize,
+    },
 }
 
 impl Error {

@@ -13,6 +13,7 @@
 //! - [`synth`]: the synthetic dataset, the embedded default of the whole project.
 //! - [`run`]: training run directories, checkpoints, the JSONL log, warm-up, progress.
 //! - [`tokens`]: the token files that `m2dm tokenize` writes and the later stages read.
+//! - [`text`]: the text-encoder trait and the built-in word encoder with its vocabulary.
 //!
 //! Nothing here picks a burn backend; tensor code is generic over `B: Backend`.
 
@@ -29,6 +30,7 @@ pub mod quat;
 pub mod run;
 pub mod skeleton;
 pub mod synth;
+pub mod text;
 pub mod tokens;
 
 pub use array::{F32Array, Features, Joints};

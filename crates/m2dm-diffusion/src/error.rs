@@ -43,4 +43,24 @@ pub enum Error {
         /// The value given.
         value: f64,
     },
+    /// An error of the core crate (files, run directories, text encoding).
+    #[error(transparent)]
+    Core(#[from] m2dm_core::Error),
+    /// The parts of a model do not fit together (widths, vocabulary or codebook sizes).
+    #[error("model mismatch: {0}")]
+    Model(String),
+    /// A sampling request or setting is out of range.
+    #[error("cannot sample: {0}")]
+    Sampling(String),
+    /// A field of a training configuration is out of its valid range.
+    #[error("invalid diffusion training config: `{field}` {reason}")]
+    InvalidTrainConfig {
+        /// Name of the offending field.
+        field: &'static str,
+        /// The value and what is wrong with it.
+        reason: String,
+    },
+    /// Training data that cannot be used (no items, no captions, ids out of range).
+    #[error("{0}")]
+    Data(String),
 }

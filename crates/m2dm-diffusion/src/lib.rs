@@ -15,8 +15,18 @@
 //! This crate knows nothing of motion (it diffuses token ids) and does not depend on `m2dm-priority`: it takes
 //! priority scores as a plain slice.
 
+pub mod data;
+pub mod denoiser;
 pub mod error;
+pub mod loss;
+pub mod model;
+pub mod process;
+pub mod sample;
 pub mod schedule;
+pub mod train;
 
+pub use denoiser::{Denoiser, DenoiserConfig, DenoiserContext};
 pub use error::Error;
+pub use loss::{DiffusionLoss, diffusion_loss, prior_kl};
+pub use process::{LOG_ZERO, LogSchedule, Transition, log_one_hot, posterior, q_sample, sample_categorical};
 pub use schedule::{Coefficients, DEFAULT_WARP_LAMBDA, PerCodeSchedule, Schedule, ScheduleConfig};

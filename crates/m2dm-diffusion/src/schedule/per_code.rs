@@ -157,6 +157,20 @@ impl PerCodeSchedule {
             _ => Coefficients::one_step(self.cumulative(k, t - 1), self.cumulative(k, t), self.num_regular()),
         }
     }
+
+    /// Coefficients of the jump `q(x_t | x_s, x_0 = k)` of category `k`'s chain from step `s` to step `t`
+    /// (`s ≤ t ≤ T`), from its cumulative values as in [`one_step`](Self::one_step): `α = ᾱ^k_t/ᾱ^k_s`,
+    /// `1 − γ = (1 − γ̄^k_t)/(1 − γ̄^k_s)`, `β = (1 − α − γ)/K'`. This is the composition of the one-step transitions
+    /// `s + 1..=t` (mask-and-replace transitions compose into one); `jump(k, t − 1, t) = one_step(k, t)`,
+    /// `jump(k, 0, t) = cumulative(k, t)` and `jump(k, t, t)` is the identity.
+    ///
+    /// # Panics
+    ///
+    /// If `k ≥ K'`, `t > T` or `s > t`.
+    pub fn jump(&self, k: usize, s: usize, t: usize) -> Coefficients {
+        assert!(s <= t, "a jump goes forward in time: s = {s} > t = {t}");
+        Coefficients::one_step(self.cumulative(k, s), self.cumulative(k, t), self.num_regular())
+    }
 }
 
 #[cfg(test)]
@@ -271,6 +285,22 @@ mod tests {
                 for (t, composed) in compose(one_step).into_iter().enumerate() {
                     assert_close(composed, schedule.cumulative(k, t), 1e-12, &format!("k={k} t={t}"));
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn jumps_compose_the_one_step_transitions_between_their_ends() {
+        for schedule in schedules() {
+            let steps = schedule.steps();
+            for k in 0..schedule.num_regular() {
+                for (s, t) in [(0, steps), (0, 1), (1, 2), (2, steps / 2 + 1), (steps - 1, steps), (3, 3)] {
+                    let one_step: Vec<_> = (s + 1..=t).map(|u| schedule.one_step(k, u)).collect();
+                    let composed = *compose(one_step).last().expect("the identity at least");
+                    assert_close(schedule.jump(k, s, t), composed, 1e-12, &format!("k={k} {s}->{t}"));
+                }
+                assert_eq!(schedule.jump(k, 4, 5), schedule.one_step(k, 5));
+                assert_close(schedule.jump(k, 0, 7), schedule.cumulative(k, 7), 1e-15, "from 0");
             }
         }
     }

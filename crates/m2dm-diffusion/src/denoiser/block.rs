@@ -1,0 +1,95 @@
+//! The two layers written here: the adaptive layer norm and the transformer block of the denoiser
+//! (VQ-Diffusion's `AdaLayerNorm` and `Block` with `attn_type = "selfcross"`, `transformer_utils.py`).
+
+use burn::module::{Initializer, Module};
+use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::gelu;
+use burn::tensor::{Tensor, backend::Backend};
+
+use super::{DenoiserConfig, DenoiserContext};
+
+/// Epsilon of every layer norm (PyTorch's and burn's default).
+const EPSILON: f64 = 1e-5;
+
+/// Adaptive layer norm: `LN(x) · (1 + scale) + shift`, where `LN` has no affine parameters and `scale`, `shift`
+/// (one vector each per batch item) come from the timestep embedding through one linear layer, as in
+/// VQ-Diffusion's `AdaLayerNorm`.
+#[derive(Module, Debug)]
+pub struct AdaLayerNorm<B: Backend> {
+    /// `dim → 2 · dim`: `[scale, shift]`.
+    pub(crate) modulation: Linear<B>,
+}
+
+impl<B: Backend> AdaLayerNorm<B> {
+    fn new(dim: usize, initializer: &Initializer, device: &B::Device) -> Self {
+        Self { modulation: LinearConfig::new(dim, 2 * dim).with_initializer(initializer.clone()).init(device) }
+    }
+
+    /// # Shapes
+    ///
+    /// - `x`: `[batch, tokens, dim]`
+    /// - `time`: `[batch, dim]`, the activated timestep embedding (SiLU already applied)
+    /// - output: `[batch, tokens, dim]`
+    pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>) -> Tensor<B, 3> {
+        let mut parts = self.modulation.forward(time.clone()).unsqueeze_dim::<3>(1).chunk(2, 2); // 2 × [batch, 1, dim]
+        let shift = parts.pop().expect("two chunks");
+        let scale = parts.pop().expect("two chunks");
+        let (var, mean) = x.clone().var_mean_bias(2); // [batch, tokens, 1] each
+        let normed = (x - mean) / var.add_scalar(EPSILON).sqrt();
+        normed * scale.add_scalar(1.0) + shift
+    }
+}
+
+/// One pre-norm block of the denoiser, with residuals around each part:
+/// AdaLN → self-attention over the tokens (no mask: `[PAD]` is a real category) → AdaLN → cross-attention to the
+/// text context (with its padding mask) → LayerNorm → MLP (GELU). Dropout on each residual branch.
+#[derive(Module, Debug)]
+pub struct DenoiserBlock<B: Backend> {
+    pub(crate) norm_self: AdaLayerNorm<B>,
+    self_attention: MultiHeadAttention<B>,
+    pub(crate) norm_cross: AdaLayerNorm<B>,
+    cross_attention: MultiHeadAttention<B>,
+    norm_mlp: LayerNorm<B>,
+    mlp_in: Linear<B>,
+    mlp_out: Linear<B>,
+    dropout: Dropout,
+}
+
+impl<B: Backend> DenoiserBlock<B> {
+    pub(crate) fn new(config: &DenoiserConfig, initializer: &Initializer, device: &B::Device) -> Self {
+        let attention = || {
+            MultiHeadAttentionConfig::new(config.dim, config.heads)
+                .with_dropout(config.dropout)
+                .with_initializer(initializer.clone())
+                .init(device)
+        };
+        let linear = |i, o| LinearConfig::new(i, o).with_initializer(initializer.clone()).init(device);
+        Self {
+            norm_self: AdaLayerNorm::new(config.dim, initializer, device),
+            self_attention: attention(),
+            norm_cross: AdaLayerNorm::new(config.dim, initializer, device),
+            cross_attention: attention(),
+            norm_mlp: LayerNormConfig::new(config.dim).with_epsilon(EPSILON).init(device),
+            mlp_in: linear(config.dim, config.ff_dim),
+            mlp_out: linear(config.ff_dim, config.dim),
+            dropout: DropoutConfig::new(config.dropout).init(),
+        }
+    }
+
+    /// # Shapes
+    ///
+    /// - `x`: `[batch, tokens, dim]`
+    /// - `time`: `[batch, dim]`, the activated timestep embedding
+    /// - `context`: tokens `[batch, L, dim]`, padding `[batch, L]`
+    /// - output: `[batch, tokens, dim]`
+    pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>, context: &DenoiserContext<B>) -> Tensor<B, 3> {
+        let h = self.norm_self.forward(x.clone(), time);
+        let x = x + self.dropout.forward(self.self_attention.forward(MhaInput::self_attn(h)).context);
+        let h = self.norm_cross.forward(x.clone(), time);
+        let input = MhaInput::new(h, context.tokens.clone(), context.tokens.clone()).mask_pad(context.padding.clone());
+        let x = x + self.dropout.forward(self.cross_attention.forward(input).context);
+        let h = self.mlp_out.forward(gelu(self.mlp_in.forward(self.norm_mlp.forward(x.clone()))));
+        x + self.dropout.forward(h)
+    }
+}

@@ -1,0 +1,462 @@
+//! Sampling: the reverse process from the prior `q(x_T)` to token ids (M2DM §3.2, with VQ-Diffusion's fast
+//! inference and classifier-free guidance).
+//!
+//! Each step `t → s` (`s < t`) asks the model for `p_θ(x0 | x_t, text)`, reshapes it (guidance, temperature,
+//! truncation, length constraints), and draws `x_s ~ Σ_k q(x_s | x_t, x0 = k) p_θ(x0 = k | x_t)`
+//! ([`posterior`]). With `S = T` steps this is the full chain; with fewer, the chain jumps `t → s` with the
+//! cumulative coefficients of the skipped steps ([`LogSchedule::jump`]). The last step (`s = 0`) draws `x0` from
+//! `p_θ(x0 | x_t)` itself.
+//!
+//! - **Guidance**: `log p = log p_∅ + w · (log p_text − log p_∅)`, renormalised, with `p_∅` the model with the
+//!   text dropped. `w = 1` is plain conditional sampling (the unconditional pass is skipped).
+//! - **Temperature** divides `log p(x0)` before renormalising; **truncation** `r < 1` keeps, at each position,
+//!   the most probable categories whose mass reaches `r` (at least one), as VQ-Diffusion's truncation rate.
+//! - **Length**: free (the motion ends at the first `[PAD]`; `[PAD]` is barred from the first position so a
+//!   motion has at least one token), or fixed: positions from the length on are held at `[PAD]` and `[PAD]` is
+//!   barred before it, so the length is exact.
+//! - **Inpainting**: positions the caller fixes are held at their ids in every `x_t`; only the others are sampled.
+//!
+//! Randomness comes from one seeded ChaCha stream per call, drawn as one uniform number per position and step,
+//! so a seed gives the same tokens on every backend (up to float rounding at category boundaries).
+
+use burn::tensor::activation::log_softmax;
+use burn::tensor::backend::Backend;
+use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::text::TextFeatures;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::model::Denoise;
+use crate::process::{LOG_ZERO, LogSchedule, posterior, sample_categorical};
+
+/// How to sample.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleConfig {
+    /// Reverse steps `S` (`1..=T`); `None` runs all `T`.
+    pub steps: Option<usize>,
+    /// Classifier-free guidance scale `w` (1: none).
+    pub guidance: f32,
+    /// Keep the top-`r` probability mass of `p(x0)` at each step (1: all).
+    pub truncation: f32,
+    /// Temperature of `p(x0)` (1: as the model says).
+    pub temperature: f32,
+    /// Seed of the sampler's random stream.
+    pub seed: u64,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        Self { steps: None, guidance: 1.0, truncation: 1.0, temperature: 1.0, seed: 0 }
+    }
+}
+
+impl SampleConfig {
+    /// Checks the values against a schedule of `steps` diffusion steps.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Sampling`] naming the offending field.
+    pub fn validate(&self, steps: usize) -> Result<(), Error> {
+        if let Some(s) = self.steps
+            && !(1..=steps).contains(&s)
+        {
+            return Err(Error::Sampling(format!("steps must be in 1..={steps}, got {s}")));
+        }
+        if !self.guidance.is_finite() || self.guidance < 0.0 {
+            return Err(Error::Sampling(format!("guidance must be finite and >= 0, got {}", self.guidance)));
+        }
+        if !(self.truncation > 0.0 && self.truncation <= 1.0) {
+            return Err(Error::Sampling(format!("truncation must be in (0, 1], got {}", self.truncation)));
+        }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            return Err(Error::Sampling(format!("temperature must be finite and > 0, got {}", self.temperature)));
+        }
+        Ok(())
+    }
+
+    /// The steps the reverse chain visits, from `T` down to 0: `round(T·(S − i)/S)` for `i = 0..=S`.
+    pub fn step_times(&self, steps: usize) -> Vec<usize> {
+        let s = self.steps.unwrap_or(steps).clamp(1, steps);
+        let mut times: Vec<usize> = (0..=s).map(|i| ((steps * (s - i)) as f64 / s as f64).round() as usize).collect();
+        times.dedup();
+        times
+    }
+}
+
+/// One motion to sample.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SampleRequest {
+    /// The caption.
+    pub text: String,
+    /// Fixed length in tokens (`1..=N`), or `None` for a free length.
+    pub length: Option<usize>,
+    /// Positions held at a known id (inpainting), `(position, id)` with `id` a code or `[PAD]`.
+    pub known: Vec<(usize, u32)>,
+}
+
+impl SampleRequest {
+    /// A free-length request for `text`.
+    pub fn new(text: impl Into<String>) -> Self {
+        Self { text: text.into(), ..Self::default() }
+    }
+}
+
+/// One sampled sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sampled {
+    /// All `N` ids (codes and `[PAD]`).
+    pub ids: Vec<u32>,
+    /// The motion's tokens: the ids before the first `[PAD]`.
+    pub tokens: Vec<u32>,
+}
+
+/// Samples token sequences for a batch of requests.
+///
+/// # Errors
+///
+/// [`Error::Sampling`] for an empty batch, a bad config, a length out of `1..=N`, or a known position out of range
+/// or with an id that is not a code or `[PAD]`; what the text encoder reports.
+pub fn sample<B: Backend, M: Denoise<B>>(
+    model: &M,
+    schedule: &LogSchedule<B>,
+    requests: &[SampleRequest],
+    config: &SampleConfig,
+    device: &B::Device,
+) -> Result<Vec<Sampled>, Error> {
+    config.validate(schedule.steps())?;
+    if requests.is_empty() {
+        return Err(Error::Sampling("nothing to sample: no requests".into()));
+    }
+    if schedule.num_codes() != model.num_codes() {
+        return Err(Error::Sampling(format!(
+            "the schedule is for {} codes but the model has {}",
+            schedule.num_codes(),
+            model.num_codes()
+        )));
+    }
+    let batch = requests.len();
+    let n = model.max_tokens();
+    let num_codes = model.num_codes();
+    let constraints = Constraints::new(requests, n, num_codes, device)?;
+    let texts: Vec<&str> = requests.iter().map(|r| r.text.as_str()).collect();
+    let text = model.encode_text(&texts, device)?;
+    let guided = config.guidance != 1.0;
+    let (text, drop) =
+        if guided { doubled(text, batch, device) } else { (text, bool_tensor(&vec![false; batch], device)) };
+
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let prior = schedule.log_prior().expand([batch, n, num_codes + 2]);
+    let mut x = sample_categorical(prior, uniforms(&mut rng, batch, n, device));
+    x = constraints.hold(x);
+
+    let times = config.step_times(schedule.steps());
+    for pair in times.windows(2) {
+        let (t, s) = (pair[0], pair[1]);
+        let t_tensor = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![t as i64; batch], [batch]), device);
+        let log_x0 = if guided {
+            let out = model.log_x0(
+                Tensor::cat(vec![x.clone(), x.clone()], 0),
+                Tensor::cat(vec![t_tensor.clone(), t_tensor], 0),
+                &text,
+                drop.clone(),
+            );
+            let cond = out.clone().narrow(0, 0, batch);
+            let uncond = out.narrow(0, batch, batch);
+            guided_log_probs(cond, uncond, config.guidance)
+        } else {
+            model.log_x0(x.clone(), t_tensor, &text, drop.clone())
+        };
+        let log_x0 = reshape_x0(log_x0, config.temperature, config.truncation);
+        let log_x0 = log_softmax(log_x0 + constraints.bias.clone(), 2);
+        let log_next = if s == 0 {
+            // The last step draws x0 itself; [MASK] has no mass.
+            let mask_column = Tensor::full([batch, n, 1], LOG_ZERO, device);
+            Tensor::cat(vec![log_x0, mask_column], 2)
+        } else {
+            posterior(log_x0, x.clone(), &schedule.jump(t, s))
+        };
+        x = sample_categorical(log_next, uniforms(&mut rng, batch, n, device));
+        x = constraints.hold(x);
+    }
+
+    let ids = x.into_data().convert::<i64>();
+    let ids = ids.as_slice::<i64>().map_err(|e| Error::Sampling(format!("reading sampled ids: {e:?}")))?;
+    Ok(ids
+        .chunks(n)
+        .map(|row| {
+            let ids: Vec<u32> = row.iter().map(|&v| v as u32).collect();
+            let end = ids.iter().position(|&v| v as usize == num_codes).unwrap_or(n);
+            Sampled { tokens: ids[..end].to_vec(), ids }
+        })
+        .collect())
+}
+
+/// `log p = log p_∅ + w·(log p_text − log p_∅)`, renormalised over the last dimension.
+pub fn guided_log_probs<B: Backend>(cond: Tensor<B, 3>, uncond: Tensor<B, 3>, guidance: f32) -> Tensor<B, 3> {
+    log_softmax(uncond.clone() + (cond - uncond).mul_scalar(guidance), 2)
+}
+
+/// Temperature, then truncation to the top-`r` mass, of `log p(x0)` `[B, N, K']`; the result is renormalised.
+pub fn reshape_x0<B: Backend>(log_x0: Tensor<B, 3>, temperature: f32, truncation: f32) -> Tensor<B, 3> {
+    let mut log_x0 = log_x0;
+    if temperature != 1.0 {
+        log_x0 = log_softmax(log_x0.div_scalar(temperature), 2);
+    }
+    if truncation < 1.0 {
+        let probs = log_x0.clone().exp();
+        let (sorted, _) = probs.clone().sort_descending_with_indices(2);
+        // Keep a category while the mass before it is below r; the most probable is always kept.
+        let before = sorted.clone().cumsum(2) - sorted.clone();
+        let kept = before.lower_elem(truncation).int().sum_dim(2); // [B, N, 1], >= 1
+        let threshold = sorted.gather(2, kept.sub_scalar(1));
+        let drop = probs.lower(threshold);
+        log_x0 = log_softmax(log_x0.mask_fill(drop, LOG_ZERO), 2);
+    }
+    log_x0
+}
+
+/// Length and inpainting constraints of a batch.
+struct Constraints<B: Backend> {
+    /// Added to `log p(x0)` `[B, N, K']`: `LOG_ZERO` on barred categories.
+    bias: Tensor<B, 3>,
+    /// Held ids, `[B, N]`, and where they apply.
+    held_ids: Tensor<B, 2, Int>,
+    held: Tensor<B, 2, Bool>,
+}
+
+impl<B: Backend> Constraints<B> {
+    fn new(requests: &[SampleRequest], n: usize, num_codes: usize, device: &B::Device) -> Result<Self, Error> {
+        let regular = num_codes + 1;
+        let pad = num_codes;
+        let batch = requests.len();
+        let mut bias = vec![0.0f32; batch * n * regular];
+        let mut held_ids = vec![0i64; batch * n];
+        let mut held = vec![false; batch * n];
+        for (b, request) in requests.iter().enumerate() {
+            let mut hold = |pos: usize, id: usize| {
+                held_ids[b * n + pos] = id as i64;
+                held[b * n + pos] = true;
+            };
+            match request.length {
+                Some(length) => {
+                    if !(1..=n).contains(&length) {
+                        return Err(Error::Sampling(format!("request {b}: length {length} tokens is outside 1..={n}")));
+                    }
+                    (length..n).for_each(|pos| hold(pos, pad));
+                    for pos in 0..length {
+                        bias[(b * n + pos) * regular + pad] = LOG_ZERO;
+                    }
+                }
+                None => bias[b * n * regular + pad] = LOG_ZERO,
+            }
+            for &(pos, id) in &request.known {
+                if pos >= n || id as usize > pad {
+                    return Err(Error::Sampling(format!(
+                        "request {b}: known token {id} at position {pos} is outside {n} positions of codes 0..{num_codes} and [PAD] {pad}"
+                    )));
+                }
+                hold(pos, id as usize);
+            }
+        }
+        Ok(Self {
+            bias: Tensor::from_data(TensorData::new(bias, [batch, n, regular]), device),
+            held_ids: Tensor::from_data(TensorData::new(held_ids, [batch, n]), device),
+            held: Tensor::from_data(TensorData::new(held, [batch, n]), device),
+        })
+    }
+
+    /// `x` with the held positions set to their ids.
+    fn hold(&self, x: Tensor<B, 2, Int>) -> Tensor<B, 2, Int> {
+        x.mask_where(self.held.clone(), self.held_ids.clone())
+    }
+}
+
+/// The text features twice, the second copy with the text dropped: one batch for the guided pass.
+fn doubled<B: Backend>(
+    text: TextFeatures<B>,
+    batch: usize,
+    device: &B::Device,
+) -> (TextFeatures<B>, Tensor<B, 1, Bool>) {
+    let text = TextFeatures {
+        tokens: Tensor::cat(vec![text.tokens.clone(), text.tokens], 0),
+        padding: Tensor::cat(vec![text.padding.clone(), text.padding], 0),
+        pooled: Tensor::cat(vec![text.pooled.clone(), text.pooled], 0),
+    };
+    let mut drop = vec![false; batch];
+    drop.extend(std::iter::repeat_n(true, batch));
+    (text, bool_tensor(&drop, device))
+}
+
+fn bool_tensor<B: Backend>(values: &[bool], device: &B::Device) -> Tensor<B, 1, Bool> {
+    Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), device)
+}
+
+fn uniforms<B: Backend>(rng: &mut ChaCha8Rng, batch: usize, n: usize, device: &B::Device) -> Tensor<B, 2> {
+    let values: Vec<f32> = (0..batch * n).map(|_| rng.random::<f32>()).collect();
+    Tensor::from_data(TensorData::new(values, [batch, n]), device)
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::backend::NdArray;
+
+    use super::*;
+    use crate::schedule::{PerCodeSchedule, ScheduleConfig};
+
+    type TestBackend = NdArray<f32>;
+
+    /// A model that knows the answer: `log p(x0)` is (almost) one-hot on `cond` with the text and on `uncond`
+    /// without, whatever `x_t` and `t`.
+    struct Oracle {
+        cond: Vec<u32>,
+        uncond: Vec<u32>,
+        codes: usize,
+    }
+
+    impl Oracle {
+        fn log_probs(&self, ids: &[u32], batch: usize) -> Tensor<TestBackend, 3> {
+            let regular = self.codes + 1;
+            let mut values = vec![-20.0f32; batch * ids.len() * regular];
+            for b in 0..batch {
+                for (pos, &id) in ids.iter().enumerate() {
+                    values[(b * ids.len() + pos) * regular + id as usize] = 0.0;
+                }
+            }
+            log_softmax(Tensor::from_data(TensorData::new(values, [batch, ids.len(), regular]), &Default::default()), 2)
+        }
+    }
+
+    impl Denoise<TestBackend> for Oracle {
+        fn num_codes(&self) -> usize {
+            self.codes
+        }
+        fn max_tokens(&self) -> usize {
+            self.cond.len()
+        }
+        fn encode_text(
+            &self,
+            texts: &[&str],
+            device: &burn::tensor::Device<TestBackend>,
+        ) -> Result<TextFeatures<TestBackend>, Error> {
+            if texts.iter().any(|t| t.trim().is_empty()) {
+                return Err(Error::Sampling("empty caption".into()));
+            }
+            let b = texts.len();
+            Ok(TextFeatures {
+                tokens: Tensor::zeros([b, 1, 2], device),
+                padding: Tensor::from_data(TensorData::new(vec![false; b], [b, 1]), device),
+                pooled: Tensor::zeros([b, 2], device),
+            })
+        }
+        fn log_x0(
+            &self,
+            x_t: Tensor<TestBackend, 2, Int>,
+            _t: Tensor<TestBackend, 1, Int>,
+            _text: &TextFeatures<TestBackend>,
+            drop_text: Tensor<TestBackend, 1, Bool>,
+        ) -> Tensor<TestBackend, 3> {
+            let batch = x_t.dims()[0];
+            let drops: Vec<bool> = drop_text.into_data().iter::<bool>().collect();
+            let rows: Vec<_> =
+                drops.iter().map(|&d| self.log_probs(if d { &self.uncond } else { &self.cond }, 1)).collect();
+            assert_eq!(rows.len(), batch);
+            Tensor::cat(rows, 0)
+        }
+    }
+
+    fn setup(codes: usize) -> LogSchedule<TestBackend> {
+        let schedule = PerCodeSchedule::from_priorities(&ScheduleConfig::new(), &vec![1.0; codes + 1], 0.5).unwrap();
+        LogSchedule::new(&schedule, &Default::default())
+    }
+
+    #[test]
+    fn step_times_run_from_t_to_zero() {
+        let config = SampleConfig { steps: Some(25), ..SampleConfig::default() };
+        let times = config.step_times(100);
+        assert_eq!(times.len(), 26);
+        assert_eq!((times[0], times[1], times[25]), (100, 96, 0));
+        assert_eq!(SampleConfig::default().step_times(100), (0..=100).rev().collect::<Vec<_>>());
+        let odd = SampleConfig { steps: Some(7), ..SampleConfig::default() }.step_times(10);
+        assert!(odd.windows(2).all(|w| w[0] > w[1]) && odd[0] == 10 && *odd.last().unwrap() == 0);
+    }
+
+    #[test]
+    fn an_oracle_is_reproduced_by_the_full_and_the_fast_chain() {
+        let codes = 6;
+        let oracle = Oracle { cond: vec![0, 5, 2, 2, 6, 6], uncond: vec![1, 1, 1, 6, 6, 6], codes };
+        let schedule = setup(codes);
+        let device = Default::default();
+        let requests = vec![SampleRequest::new("x"), SampleRequest::new("y")];
+        for steps in [None, Some(25), Some(1)] {
+            let config = SampleConfig { steps, seed: 3, ..SampleConfig::default() };
+            let out = sample(&oracle, &schedule, &requests, &config, &device).unwrap();
+            for s in &out {
+                assert_eq!(s.ids, oracle.cond, "steps {steps:?}");
+                assert_eq!(s.tokens, vec![0, 5, 2, 2]);
+            }
+        }
+        // Strong guidance follows the text; the unconditional answer would start with 1.
+        let config = SampleConfig { steps: Some(10), guidance: 3.0, ..SampleConfig::default() };
+        let out = sample(&oracle, &schedule, &requests[..1], &config, &device).unwrap();
+        assert_eq!(out[0].ids, oracle.cond);
+        // Guidance 0 is the unconditional model (PAD at 0 is barred, so it stays the uncond answer's code 1).
+        let config = SampleConfig { steps: Some(10), guidance: 0.0, ..SampleConfig::default() };
+        let out = sample(&oracle, &schedule, &requests[..1], &config, &device).unwrap();
+        assert_eq!(out[0].ids, oracle.uncond);
+    }
+
+    #[test]
+    fn guidance_one_is_the_conditional_distribution() {
+        let oracle = Oracle { cond: vec![0, 3, 1], uncond: vec![2, 2, 2], codes: 4 };
+        let cond = oracle.log_probs(&oracle.cond, 2);
+        let uncond = oracle.log_probs(&oracle.uncond, 2);
+        let guided = guided_log_probs(cond.clone(), uncond.clone(), 1.0);
+        let diff: f32 = (guided - cond.clone()).abs().max().into_scalar();
+        assert!(diff < 1e-5, "{diff}");
+        let far: f32 = (guided_log_probs(cond.clone(), uncond, 2.0) - cond).abs().max().into_scalar();
+        assert!(far > 1.0, "a scale of 2 must change the distribution");
+    }
+
+    #[test]
+    fn truncation_keeps_the_top_mass_and_temperature_sharpens() {
+        let device = Default::default();
+        let p = [0.5f32, 0.3, 0.15, 0.05];
+        let log_p = Tensor::<TestBackend, 3>::from_data(TensorData::new(p.map(f32::ln).to_vec(), [1, 1, 4]), &device);
+        let kept = |r: f32| -> Vec<f32> { reshape_x0(log_p.clone(), 1.0, r).exp().into_data().iter::<f32>().collect() };
+        // r = 0.7: 0.5 (mass before 0) and 0.3 (before: 0.5 < 0.7) stay; 0.15 (before 0.8) goes.
+        let q = kept(0.7);
+        assert!((q[0] - 0.625).abs() < 1e-5 && (q[1] - 0.375).abs() < 1e-5 && q[2] < 1e-6 && q[3] < 1e-6, "{q:?}");
+        // A tiny r keeps the top category alone.
+        let q = kept(0.01);
+        assert!((q[0] - 1.0).abs() < 1e-5, "{q:?}");
+        let q = kept(1.0);
+        assert!((q[3] - 0.05).abs() < 1e-5, "{q:?}");
+        let cold: Vec<f32> = reshape_x0(log_p.clone(), 0.5, 1.0).exp().into_data().iter::<f32>().collect();
+        assert!(cold[0] > 0.6 && cold[3] < 0.05, "{cold:?}");
+    }
+
+    #[test]
+    fn bad_settings_are_errors() {
+        for config in [
+            SampleConfig { steps: Some(0), ..SampleConfig::default() },
+            SampleConfig { steps: Some(101), ..SampleConfig::default() },
+            SampleConfig { truncation: 0.0, ..SampleConfig::default() },
+            SampleConfig { temperature: f32::NAN, ..SampleConfig::default() },
+            SampleConfig { guidance: -1.0, ..SampleConfig::default() },
+        ] {
+            assert!(config.validate(100).is_err(), "{config:?}");
+        }
+        let oracle = Oracle { cond: vec![0, 1], uncond: vec![0, 1], codes: 3 };
+        let schedule = setup(3);
+        let device = Default::default();
+        let config = SampleConfig::default();
+        assert!(sample(&oracle, &schedule, &[], &config, &device).is_err());
+        let known = SampleRequest { known: vec![(2, 0)], ..SampleRequest::new("a") };
+        assert!(sample(&oracle, &schedule, &[known], &config, &device).is_err());
+        let known = SampleRequest { known: vec![(0, 4)], ..SampleRequest::new("a") };
+        assert!(sample(&oracle, &schedule, &[known], &config, &device).is_err());
+        assert!(sample(&oracle, &setup(4), &[SampleRequest::new("a")], &config, &device).is_err());
+    }
+}

@@ -1,0 +1,609 @@
+//! Training the text-conditioned denoiser (paper §3.2, §4.1): a hand-written loop, generic over
+//! `B: AutodiffBackend`, of the same make as the VQ-VAE's.
+//!
+//! Each step takes a batch of token sequences, pads them with `[PAD]` to `N` tokens (so the model learns where a
+//! motion ends), picks one caption per item, draws `t ~ U{1..T}` and `x_t ~ q(x_t | x0)` under the (per-code)
+//! schedule, drops the text of each item with probability `text_drop` (classifier-free guidance), and minimises
+//! the VLB plus the auxiliary `x0` loss ([`diffusion_loss`]). Adam with a linear warm-up (paper: lr 2e-4 after
+//! 2000 iterations).
+//!
+//! Everything random in a step (the batch, captions, `t`, the forward sample, the text drop) is drawn from a
+//! ChaCha stream seeded by the run's seed and the step, and the backend RNG (dropout) is reseeded the same way, so
+//! a resumed run gives the same model as an uninterrupted one.
+//!
+//! A run directory holds `config.json` (with the model sizes filled in from the data), `vocabulary.json`, an
+//! optional `priorities.json` (the per-code scores the schedule was built from), the JSONL log, checkpoints, and
+//! the final `model.mpk`.
+
+use std::path::Path;
+use std::time::Instant;
+
+use burn::module::{AutodiffModule, Module};
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
+use m2dm_core::npy::write_atomic;
+use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes};
+use m2dm_core::text::{Vocabulary, WordEncoderConfig};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::data::TokenDataset;
+use crate::denoiser::DenoiserConfig;
+use crate::loss::diffusion_loss;
+use crate::model::{Denoise, TextToTokens, TextToTokensConfig};
+use crate::process::{LogSchedule, q_sample};
+use crate::schedule::{DEFAULT_WARP_LAMBDA, PerCodeSchedule, ScheduleConfig};
+
+/// The final model of a run.
+pub const MODEL_FILE: &str = "model.mpk";
+/// The vocabulary of the run's word encoder.
+pub const VOCABULARY_FILE: &str = "vocabulary.json";
+/// The per-code priority scores the run's schedule uses (absent: the uniform base schedule).
+pub const PRIORITIES_FILE: &str = "priorities.json";
+const CKPT_MODEL: &str = "model.mpk";
+const CKPT_OPTIM: &str = "optim.mpk";
+
+/// Everything a diffusion training run depends on; saved as `RUN/config.json` before the first step.
+///
+/// `model.denoiser.num_codes` and `model.text.vocab_size` are facts of the data: [`for_data`](Self::for_data)
+/// fills them in. Missing fields of a config file take the values of [`tiny`](Self::tiny).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiffusionTrainConfig {
+    /// The model.
+    pub model: TextToTokensConfig,
+    /// The base noise schedule.
+    pub schedule: ScheduleConfig,
+    /// Warp strength λ of the per-code schedules (DESIGN.md §5); unused without priorities.
+    pub warp_lambda: f64,
+    /// Weight of the auxiliary `x0` loss.
+    pub aux_weight: f32,
+    /// Probability of dropping an item's text (classifier-free guidance).
+    pub text_drop: f64,
+    /// Words seen fewer times in the training captions map to `<unk>`.
+    pub min_word_count: usize,
+    /// Sequences per batch.
+    pub batch_size: usize,
+    /// Optimisation steps.
+    pub steps: u64,
+    /// Learning rate after the warm-up (paper: 2e-4).
+    pub lr: f64,
+    /// Linear warm-up steps (paper: 2000).
+    pub warmup_steps: u64,
+    /// Adam's L2 weight decay.
+    pub weight_decay: f64,
+    /// Seed of the weights, the batches, the noise and dropout.
+    pub seed: u64,
+    /// Log the training losses every this many steps.
+    pub log_every: u64,
+    /// Validate every this many steps (and at the end).
+    pub val_every: u64,
+    /// Validation batches at most (0: the whole validation split).
+    pub val_batches: usize,
+    /// Write a checkpoint every this many steps (and at the end).
+    pub checkpoint_every: u64,
+}
+
+impl Default for DiffusionTrainConfig {
+    fn default() -> Self {
+        Self::tiny()
+    }
+}
+
+impl DiffusionTrainConfig {
+    /// The tiny model, sized to train on a laptop CPU in minutes. Sizes that come from the data are 0 until
+    /// [`for_data`](Self::for_data).
+    pub fn tiny() -> Self {
+        let text = WordEncoderConfig::new(0).with_dim(64);
+        let denoiser = DenoiserConfig::tiny(0, text.dim);
+        Self {
+            model: TextToTokensConfig::new(text, denoiser),
+            schedule: ScheduleConfig::new(),
+            warp_lambda: DEFAULT_WARP_LAMBDA,
+            aux_weight: 0.1,
+            text_drop: 0.1,
+            min_word_count: 1,
+            batch_size: 32,
+            steps: 3000,
+            lr: 1e-3,
+            warmup_steps: 100,
+            weight_decay: 0.0,
+            seed: 0,
+            log_every: 10,
+            val_every: 500,
+            val_batches: 8,
+            checkpoint_every: 250,
+        }
+    }
+
+    /// The paper's denoiser (12 layers, 8 heads, width 512) and optimiser (lr 2e-4 after 2000 iterations); train
+    /// with the `wgpu` feature on a GPU.
+    pub fn paper() -> Self {
+        let text = WordEncoderConfig::new(0).with_dim(512);
+        let denoiser = DenoiserConfig::humanml3d(0, text.dim);
+        Self {
+            model: TextToTokensConfig::new(text, denoiser),
+            steps: 200_000,
+            lr: 2e-4,
+            warmup_steps: 2000,
+            val_every: 5000,
+            val_batches: 0,
+            checkpoint_every: 5000,
+            ..Self::tiny()
+        }
+    }
+
+    /// This config with the sizes of `data` filled in, and the vocabulary of its captions.
+    pub fn for_data(mut self, data: &TokenDataset) -> (Self, Vocabulary) {
+        let vocabulary = Vocabulary::build(data.captions(), self.min_word_count);
+        self.model.text.vocab_size = vocabulary.len();
+        self.model.denoiser.num_codes = data.num_codes();
+        (self, vocabulary)
+    }
+
+    /// Checks the fields.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidTrainConfig`] naming the field, or what the model and schedule configs report.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |field: &'static str, value: String, reason: &str| {
+            Err(Error::InvalidTrainConfig { field, reason: format!("= {value} {reason}") })
+        };
+        self.model.validate()?;
+        self.schedule.validate()?;
+        if self.model.denoiser.num_codes == 0 {
+            return bad("model.denoiser.num_codes", "0".into(), "must be the codebook size (see for_data)");
+        }
+        if self.model.text.vocab_size < 2 {
+            return bad("model.text.vocab_size", self.model.text.vocab_size.to_string(), "must hold <pad> and <unk>");
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "0".into(), "must be at least 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", self.lr.to_string(), "must be positive");
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad("weight_decay", self.weight_decay.to_string(), "must be non-negative");
+        }
+        if !(0.0..1.0).contains(&self.text_drop) {
+            return bad("text_drop", self.text_drop.to_string(), "must be in [0, 1)");
+        }
+        if !(self.aux_weight.is_finite() && self.aux_weight >= 0.0) {
+            return bad("aux_weight", self.aux_weight.to_string(), "must be non-negative");
+        }
+        if !self.warp_lambda.is_finite() {
+            return bad("warp_lambda", self.warp_lambda.to_string(), "must be finite");
+        }
+        for (field, v) in
+            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)]
+        {
+            if v == 0 {
+                return bad(field, "0".into(), "must be at least 1");
+            }
+        }
+        Ok(())
+    }
+
+    /// The per-code schedule of `priorities` (one score per code plus `[PAD]`), or the base schedule without.
+    ///
+    /// # Errors
+    ///
+    /// What [`PerCodeSchedule::from_priorities`] reports, and [`Error::Model`] when the scores are not one per
+    /// code plus `[PAD]`.
+    pub fn per_code_schedule(&self, priorities: Option<&[f32]>) -> Result<PerCodeSchedule, Error> {
+        let regular = self.model.denoiser.num_codes + 1;
+        match priorities {
+            Some(scores) if scores.len() != regular => Err(Error::Model(format!(
+                "the priorities hold {} scores, but the codebook of {} codes needs {regular} (one per code, then [PAD])",
+                scores.len(),
+                regular - 1
+            ))),
+            Some(scores) => PerCodeSchedule::from_priorities(&self.schedule, scores, self.warp_lambda),
+            None => PerCodeSchedule::from_priorities(&self.schedule, &vec![1.0; regular], self.warp_lambda),
+        }
+    }
+}
+
+/// Validation figures of a model on token data.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Validation {
+    /// Mean VLB term per token (nats), at the seeded validation steps.
+    pub vlb: f64,
+    /// Mean auxiliary `x0` loss per token (nats).
+    pub aux: f64,
+    /// Share of positions where the most probable `x0` is the true id.
+    pub x0_accuracy: f64,
+    /// Sequences scored.
+    pub items: usize,
+}
+
+/// What [`train`] reached.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrainSummary {
+    /// Steps done in total (including those before a resume).
+    pub steps: u64,
+    /// Steps done in this call.
+    pub new_steps: u64,
+    /// The last validation, when there was validation data.
+    pub validation: Option<Validation>,
+    /// Seconds spent in this call.
+    pub seconds: f64,
+}
+
+/// One line of `log.jsonl`.
+#[derive(Serialize)]
+struct LogEntry {
+    step: u64,
+    kind: &'static str,
+    lr: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loss: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    vlb: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    aux: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    steps_per_second: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    validation: Option<Validation>,
+}
+
+/// The tensors of one training (or validation) batch.
+struct StepBatch<B: Backend> {
+    x0: Tensor<B, 2, Int>,
+    t: Tensor<B, 1, Int>,
+    uniforms: Tensor<B, 2>,
+    drop: Tensor<B, 1, Bool>,
+    captions: Vec<String>,
+}
+
+/// Builds the batch of `indices`: sequences padded with `[PAD]` (cut to `n`), one caption each, `t`, the forward
+/// sample's uniforms and the text drop, all from `rng`.
+fn step_batch<B: Backend>(
+    data: &TokenDataset,
+    indices: &[usize],
+    n: usize,
+    steps: usize,
+    text_drop: f64,
+    rng: &mut ChaCha8Rng,
+    device: &B::Device,
+) -> StepBatch<B> {
+    let batch = indices.len();
+    let pad = data.num_codes() as i64;
+    let mut ids = vec![pad; batch * n];
+    let mut captions = Vec::with_capacity(batch);
+    for (b, &i) in indices.iter().enumerate() {
+        let item = &data.items()[i];
+        for (slot, &id) in ids[b * n..(b + 1) * n].iter_mut().zip(&item.tokens) {
+            *slot = i64::from(id);
+        }
+        captions.push(item.captions[rng.random_range(0..item.captions.len())].clone());
+    }
+    let t: Vec<i64> = (0..batch).map(|_| rng.random_range(1..=steps) as i64).collect();
+    let uniforms: Vec<f32> = (0..batch * n).map(|_| rng.random::<f32>()).collect();
+    let drop: Vec<bool> = (0..batch).map(|_| rng.random_bool(text_drop)).collect();
+    StepBatch {
+        x0: Tensor::from_data(TensorData::new(ids, [batch, n]), device),
+        t: Tensor::from_data(TensorData::new(t, [batch]), device),
+        uniforms: Tensor::from_data(TensorData::new(uniforms, [batch, n]), device),
+        drop: Tensor::from_data(TensorData::new(drop, [batch]), device),
+        captions,
+    }
+}
+
+/// The item indices of training step `step`: epochs of a seeded shuffle, `batch_size` at a time (the last,
+/// incomplete batch of an epoch is dropped when the data holds a full batch).
+fn batch_indices(len: usize, batch_size: usize, seed: u64, step: u64) -> Vec<usize> {
+    let per_epoch = (len / batch_size).max(1) as u64;
+    let (epoch, within) = (step / per_epoch, (step % per_epoch) as usize);
+    let mut order: Vec<usize> = (0..len).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(step_seed(seed, epoch) ^ 0x5eed));
+    let start = within * batch_size;
+    order[start..(start + batch_size).min(len)].to_vec()
+}
+
+fn step_seed(seed: u64, step: u64) -> u64 {
+    // SplitMix64 of (seed, step): a distinct, reproducible seed for every step.
+    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Scores `model` on `data`: items in order, `batch_size` at a time, at most `max_batches` batches (0: all), each
+/// at steps and noise drawn from a fixed seed, so two calls on the same model agree.
+///
+/// # Errors
+///
+/// What the text encoder reports.
+pub fn validate<B: Backend, M: Denoise<B>>(
+    model: &M,
+    schedule: &LogSchedule<B>,
+    data: &TokenDataset,
+    config: &DiffusionTrainConfig,
+    device: &B::Device,
+) -> Result<Validation, Error> {
+    let n = model.max_tokens();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7a1);
+    let (mut vlb, mut aux, mut correct, mut positions, mut items) = (0.0, 0.0, 0usize, 0usize, 0usize);
+    let indices: Vec<usize> = (0..data.len()).collect();
+    for (i, chunk) in indices.chunks(config.batch_size).enumerate() {
+        if config.val_batches > 0 && i >= config.val_batches {
+            break;
+        }
+        let batch = step_batch::<B>(data, chunk, n, schedule.steps(), 0.0, &mut rng, device);
+        let x_t = q_sample(schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
+        let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
+        let text = model.encode_text(&texts, device)?;
+        let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
+        let predicted = log_x0.clone().argmax(2).squeeze_dim::<2>(2);
+        let hits: i64 = predicted.equal(batch.x0.clone()).int().sum().into_scalar().elem();
+        let loss = diffusion_loss(schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
+        let rows = chunk.len();
+        vlb += f64::from(loss.vlb.into_scalar().elem::<f32>()) * rows as f64;
+        aux += f64::from(loss.aux.into_scalar().elem::<f32>()) * rows as f64;
+        correct += hits as usize;
+        positions += rows * n;
+        items += rows;
+    }
+    if items == 0 {
+        return Err(Error::Data("the validation split has no item".into()));
+    }
+    Ok(Validation {
+        vlb: vlb / items as f64,
+        aux: aux / items as f64,
+        x0_accuracy: correct as f64 / positions as f64,
+        items,
+    })
+}
+
+/// Train (or resume) a text-to-token model in `run`.
+///
+/// `run` must have been created with `config` (filled in by [`DiffusionTrainConfig::for_data`]); when it holds a
+/// checkpoint, training resumes from it. `vocabulary` is the word encoder's (saved in the run), `priorities` the
+/// per-code scores of the schedule (saved in the run; `None`: the uniform base schedule). `stop_after` ends the
+/// call early, after that many steps in total, with a checkpoint.
+///
+/// # Errors
+///
+/// A bad config, data that does not fit the model (codebook size, sequences longer than `N`), and file errors.
+#[allow(clippy::too_many_arguments)]
+pub fn train<B: AutodiffBackend>(
+    config: &DiffusionTrainConfig,
+    run: &RunDir,
+    vocabulary: &Vocabulary,
+    priorities: Option<&[f32]>,
+    train_data: &TokenDataset,
+    val_data: Option<&TokenDataset>,
+    device: &B::Device,
+    progress: &mut dyn Progress,
+    stop_after: Option<u64>,
+) -> Result<TrainSummary, Error> {
+    config.validate()?;
+    let started = Instant::now();
+    let n = config.model.denoiser.max_tokens;
+    for (what, data) in [("training", Some(train_data)), ("validation", val_data)] {
+        let Some(data) = data else { continue };
+        if data.num_codes() != config.model.denoiser.num_codes {
+            return Err(Error::Model(format!(
+                "the {what} tokens come from a codebook of {} codes, the model has {}",
+                data.num_codes(),
+                config.model.denoiser.num_codes
+            )));
+        }
+        if data.max_len() > n {
+            return Err(Error::Data(format!(
+                "a {what} sequence has {} tokens, more than the model's {n} (max_tokens)",
+                data.max_len()
+            )));
+        }
+    }
+    let per_code = config.per_code_schedule(priorities)?;
+    let schedule = LogSchedule::<B>::new(&per_code, device);
+    let val_schedule = val_data.map(|_| LogSchedule::<B::InnerBackend>::new(&per_code, device));
+    vocabulary.save(&run.path().join(VOCABULARY_FILE))?;
+    if let Some(scores) = priorities {
+        save_json(&run.path().join(PRIORITIES_FILE), &scores)?;
+    }
+
+    B::seed(device, config.seed);
+    let mut model: TextToTokens<B> = config.model.init(vocabulary.clone(), device)?;
+    let mut optim = AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
+        .init::<B, TextToTokens<B>>();
+    let mut step = 0u64;
+    if let Some(ckpt) = run.load_checkpoint()? {
+        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
+        model = model.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
+        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
+        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
+        step = ckpt.state.step;
+        progress.note(&format!("resuming {} at step {step}", run.path().display()));
+    }
+    let save = |model: &TextToTokens<B>, optim: &_, step: u64| {
+        let files = [
+            (CKPT_MODEL, record_to_bytes::<B, _>(model.clone().into_record())?),
+            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<TextToTokens<B>, B>::to_record(optim))?),
+        ];
+        run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files).map_err(Error::from)
+    };
+
+    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
+    let warmup = Warmup { lr: config.lr, steps: config.warmup_steps };
+    let batch_size = config.batch_size.min(train_data.len());
+    let first = step;
+    progress.start("train diffusion", step, config.steps);
+    let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
+    let mut last_val = None;
+    while step < end {
+        B::seed(device, step_seed(config.seed, step));
+        let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0xd1ff, step));
+        let indices = batch_indices(train_data.len(), batch_size, config.seed, step);
+        let batch = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, device);
+        let x_t = q_sample(&schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
+        let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
+        let text = model.encode_text(&texts, device)?;
+        let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
+        let loss = diffusion_loss(&schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
+        let lr = warmup.at(step);
+        let log_now = (step + 1).is_multiple_of(config.log_every);
+        let values = log_now.then(|| {
+            let scalar = |t: &Tensor<B, 1>| f64::from(t.clone().into_scalar().elem::<f32>());
+            (scalar(&loss.total), scalar(&loss.vlb), scalar(&loss.aux))
+        });
+        if let Some((total, _, _)) = values
+            && !total.is_finite()
+        {
+            return Err(Error::Data(format!("the loss is not finite ({total}) at step {}", step + 1)));
+        }
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        model = optim.step(lr, model, grads);
+        step += 1;
+        window_steps += 1;
+        if let Some((total, vlb, aux)) = values {
+            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
+            (window_start, window_steps) = (Instant::now(), 0);
+            run.log(&LogEntry {
+                step,
+                kind: "train",
+                lr,
+                loss: Some(total),
+                vlb: Some(vlb),
+                aux: Some(aux),
+                steps_per_second: Some(rate),
+                validation: None,
+            })?;
+            progress.step(step, &format!("loss {total:.4} vlb {vlb:.4} aux {aux:.4}"));
+        } else {
+            progress.step(step, "");
+        }
+        if let (Some(val_data), Some(val_schedule)) = (val_data, &val_schedule)
+            && (step.is_multiple_of(config.val_every) || step == config.steps)
+        {
+            let v = validate(&model.valid(), val_schedule, val_data, config, device)?;
+            run.log(&LogEntry {
+                step,
+                kind: "val",
+                lr,
+                loss: None,
+                vlb: None,
+                aux: None,
+                steps_per_second: None,
+                validation: Some(v),
+            })?;
+            progress.note(&format!(
+                "step {step}: val vlb {:.4}, aux {:.4}, x0 accuracy {:.1}%",
+                v.vlb,
+                v.aux,
+                100.0 * v.x0_accuracy
+            ));
+            last_val = Some(v);
+        }
+        if step.is_multiple_of(config.checkpoint_every) || step == end {
+            save(&model, &optim, step)?;
+        }
+    }
+    progress.finish();
+    if step >= config.steps {
+        let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
+        write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+    }
+    Ok(TrainSummary {
+        steps: step,
+        new_steps: step - first,
+        validation: last_val,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn save_json(path: &Path, value: &impl Serialize) -> Result<(), Error> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| Error::Core(m2dm_core::Error::invalid(path.display().to_string(), e.to_string())))?;
+    Ok(write_atomic(path, text.as_bytes())?)
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, Error> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| Error::Core(m2dm_core::Error::Read { path: path.to_path_buf(), source }))?;
+    serde_json::from_str(&text)
+        .map_err(|e| Error::Core(m2dm_core::Error::invalid(path.display().to_string(), e.to_string())))
+}
+
+/// A trained text-to-token model loaded from a run directory.
+#[derive(Debug)]
+pub struct TrainedDiffusion<B: Backend> {
+    /// The training configuration (model sizes, schedule).
+    pub config: DiffusionTrainConfig,
+    /// The model.
+    pub model: TextToTokens<B>,
+    /// The per-code schedule it was trained with.
+    pub schedule: PerCodeSchedule,
+    /// The priority scores of that schedule, when it has them.
+    pub priorities: Option<Vec<f32>>,
+}
+
+impl<B: Backend> TrainedDiffusion<B> {
+    /// The schedule's log tables on `device`, for sampling.
+    pub fn log_schedule(&self, device: &B::Device) -> LogSchedule<B> {
+        LogSchedule::new(&self.schedule, device)
+    }
+}
+
+/// Load the final model of a run (`RUN/model.mpk`), or its last checkpoint when the run is not finished.
+///
+/// # Errors
+///
+/// A missing or damaged run, config, vocabulary or model file, named.
+pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDiffusion<B>, Error> {
+    let run = RunDir::open(path)?;
+    let config: DiffusionTrainConfig = run.config()?;
+    config.validate()?;
+    let vocabulary = Vocabulary::load(&path.join(VOCABULARY_FILE))?;
+    let priorities_path = path.join(PRIORITIES_FILE);
+    let priorities: Option<Vec<f32>> =
+        if priorities_path.is_file() { Some(read_json(&priorities_path)?) } else { None };
+    let schedule = config.per_code_schedule(priorities.as_deref())?;
+    let model: TextToTokens<B> = config.model.init(vocabulary, device)?;
+    let final_model = path.join(MODEL_FILE);
+    let (bytes, what) = if final_model.is_file() {
+        let bytes = std::fs::read(&final_model)
+            .map_err(|source| Error::Core(m2dm_core::Error::Read { path: final_model.clone(), source }))?;
+        (bytes, final_model.display().to_string())
+    } else {
+        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
+            Error::Core(m2dm_core::Error::invalid(
+                path.display().to_string(),
+                "the run has neither a final model.mpk nor a checkpoint",
+            ))
+        })?;
+        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
+    };
+    let model = model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    Ok(TrainedDiffusion { config, model, schedule, priorities })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_cover_each_epoch_once_and_depend_only_on_seed_and_step() {
+        let (len, batch) = (10, 3);
+        let mut seen: Vec<usize> = (0..3).flat_map(|s| batch_indices(len, batch, 7, s)).collect();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen.len(), 9, "three batches of an epoch are disjoint");
+        assert_eq!(batch_indices(len, batch, 7, 4), batch_indices(len, batch, 7, 4));
+        assert_ne!(batch_indices(len, batch, 7, 0), batch_indices(len, batch, 7, 3), "epochs reshuffle");
+        assert_eq!(batch_indices(2, 5, 1, 0).len(), 2);
+    }
+}

@@ -1,0 +1,157 @@
+//! The acceptance toy: a tiny model trained on three captions, each with a fixed token sequence, must
+//! reproduce those sequences from their captions in at least 90% of positions. Also resumption and the sampler's
+//! contracts (guidance 1, fixed length, inpainting, seeds) on the trained model.
+#![allow(clippy::unwrap_used)]
+
+use burn::backend::{Autodiff, NdArray};
+use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::run::{RunDir, Silent};
+use m2dm_diffusion::data::{TokenDataset, TokenExample};
+use m2dm_diffusion::model::Denoise;
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
+use m2dm_diffusion::train::{DiffusionTrainConfig, load_run, train};
+
+type B = NdArray<f32>;
+type AB = Autodiff<B>;
+
+/// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+const CODES: usize = 16;
+const N: usize = 12;
+
+fn toy() -> Vec<(&'static str, Vec<u32>)> {
+    vec![
+        ("a person walks forward", vec![1, 2, 3, 4, 5, 6, 7, 8]),
+        ("someone jumps up and down", vec![9, 9, 10, 11, 10, 11]),
+        ("a man waves his right hand", vec![12, 13, 14, 15, 14, 13, 12, 0, 1, 2]),
+    ]
+}
+
+fn dataset() -> TokenDataset {
+    let items = (0..4)
+        .flat_map(|_| toy())
+        .map(|(caption, tokens)| TokenExample { tokens, captions: vec![caption.to_owned()] })
+        .collect();
+    TokenDataset::new(CODES, items).unwrap()
+}
+
+fn config(steps: u64) -> DiffusionTrainConfig {
+    let mut config = DiffusionTrainConfig::tiny();
+    config.model.denoiser.max_tokens = N;
+    config.batch_size = 12;
+    config.steps = steps;
+    config.warmup_steps = 20;
+    config.log_every = 50;
+    config.val_every = 1000;
+    config.checkpoint_every = 1000;
+    config.seed = 3;
+    config
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("m2dm-diffusion-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn padded(tokens: &[u32]) -> Vec<u32> {
+    let mut ids = tokens.to_vec();
+    ids.resize(N, CODES as u32);
+    ids
+}
+
+#[test]
+fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Default::default();
+    let data = dataset();
+    let (config, vocabulary) = config(400).for_data(&data);
+    let dir = tmp("toy");
+    let run = RunDir::create(&dir, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &vocabulary, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
+    let trained = load_run::<B>(&dir, &device).unwrap();
+    let schedule = trained.log_schedule(&device);
+
+    // Reproduction, with the full chain and with a fast 25-step one.
+    for steps in [None, Some(25)] {
+        let requests: Vec<_> = toy().iter().map(|(c, _)| SampleRequest::new(*c)).collect();
+        let sample_config = SampleConfig { steps, seed: 11, ..SampleConfig::default() };
+        let out = sample(&trained.model, &schedule, &requests, &sample_config, &device).unwrap();
+        let (mut hits, mut total) = (0, 0);
+        for ((_, want), got) in toy().iter().zip(&out) {
+            let want = padded(want);
+            hits += want.iter().zip(&got.ids).filter(|(a, b)| a == b).count();
+            total += N;
+        }
+        let share = hits as f64 / total as f64;
+        eprintln!("steps {steps:?}: {hits}/{total} positions reproduced");
+        assert!(share >= 0.9, "steps {steps:?}: {hits}/{total} positions reproduced");
+    }
+
+    let request = SampleRequest::new("a person walks forward");
+    // A seed gives the same tokens; another seed may not, but the call is deterministic.
+    let base = SampleConfig { steps: Some(10), seed: 5, ..SampleConfig::default() };
+    let a = sample(&trained.model, &schedule, std::slice::from_ref(&request), &base, &device).unwrap();
+    let b = sample(&trained.model, &schedule, std::slice::from_ref(&request), &base, &device).unwrap();
+    assert_eq!(a, b);
+
+    // A fixed length is exact: [PAD] from the length on, none before.
+    for length in [3, 8, N] {
+        let request = SampleRequest { length: Some(length), ..request.clone() };
+        let out = sample(&trained.model, &schedule, &[request], &base, &device).unwrap();
+        assert_eq!(out[0].tokens.len(), length, "{:?}", out[0].ids);
+        assert!(out[0].ids[length..].iter().all(|&id| id as usize == CODES));
+    }
+
+    // Inpainting: held positions come back untouched, even with ids the caption never had.
+    let known = vec![(0, 15), (1, 15), (5, 0)];
+    let request = SampleRequest { known: known.clone(), ..request.clone() };
+    let out = sample(&trained.model, &schedule, &[request], &base, &device).unwrap();
+    for (pos, id) in known {
+        assert_eq!(out[0].ids[pos], id);
+    }
+
+    // Bad requests are errors, not panics.
+    let bad = SampleRequest { length: Some(N + 1), ..SampleRequest::new("a walk") };
+    assert!(sample(&trained.model, &schedule, &[bad], &base, &device).is_err());
+    let bad = SampleRequest::new("   ");
+    assert!(sample(&trained.model, &schedule, &[bad], &base, &device).is_err());
+    let bad_config = SampleConfig { steps: Some(0), ..base.clone() };
+    assert!(sample(&trained.model, &schedule, &[SampleRequest::new("a walk")], &bad_config, &device).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Default::default();
+    let data = dataset();
+    let (mut config, vocabulary) = config(12).for_data(&data);
+    config.checkpoint_every = 4;
+    let whole = tmp("whole");
+    let run = RunDir::create(&whole, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &vocabulary, None, &data, None, &device, &mut Silent, None).unwrap();
+    let split = tmp("split");
+    let run = RunDir::create(&split, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &vocabulary, None, &data, None, &device, &mut Silent, Some(5)).unwrap();
+    assert!(!split.join("model.mpk").exists(), "an interrupted run has no final model");
+    train::<AB>(&config, &RunDir::resume(&split).unwrap(), &vocabulary, None, &data, None, &device, &mut Silent, None)
+        .unwrap();
+    // Same weights (the files differ only in burn's random parameter ids): the same predictions.
+    let predict = |dir: &std::path::Path| {
+        let trained = load_run::<B>(dir, &device).unwrap();
+        let model = &trained.model;
+        let x_t = Tensor::<B, 2, Int>::from_data(
+            TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
+            &device,
+        );
+        let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
+        let text = model.encode_text(&["a man waves his right hand"], &device).unwrap();
+        let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
+        model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
+    };
+    assert_eq!(predict(&whole), predict(&split));
+    std::fs::remove_dir_all(&whole).unwrap();
+    std::fs::remove_dir_all(&split).unwrap();
+}

@@ -1,0 +1,264 @@
+//! `m2dm generate`: motion from text with a trained diffusion run.
+//!
+//! For each sample it writes, into OUTDIR (or OUTDIR/000, 001, ... with `--count` > 1):
+//! `features.npy` (de-normalised, T×263), `joints.npy` (T×22×3), `tokens.json`, `params.json`, and unless
+//! `--no-render`, `motion.bvh` and `motion.gif`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use m2dm_core::Features;
+use m2dm_core::kinematics::recover_from_ric;
+use m2dm_core::npy;
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample};
+use m2dm_diffusion::train::{TrainedDiffusion, load_run};
+use m2dm_vq::train::TrainedVq;
+use serde::Serialize;
+
+use crate::backend::{self, Backend};
+use crate::cli::train_diffusion::VQ_DIR;
+use crate::export::{bvh, render};
+
+/// Arguments of `m2dm generate`.
+#[derive(Debug, Args)]
+pub struct GenerateArgs {
+    /// The diffusion run (from `m2dm train diffusion`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// What the motion should show, for example "a person walks forward".
+    #[arg(long)]
+    pub text: String,
+    /// Length in frames (a multiple of the VQ-VAE's rate, 4); without it the model chooses.
+    #[arg(long)]
+    pub length: Option<usize>,
+    /// Reverse diffusion steps (1..=T; fewer is faster). Default: all T.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Classifier-free guidance scale (1: none).
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f32,
+    /// Keep the top-r probability mass of each prediction (1: all).
+    #[arg(long, default_value_t = 1.0)]
+    pub truncation: f32,
+    /// Sampling temperature.
+    #[arg(long, default_value_t = 1.0)]
+    pub temperature: f32,
+    /// Seed; sample i of --count uses seed + i.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Number of motions; with more than one, they go to numbered sub-folders.
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Do not write motion.bvh and motion.gif.
+    #[arg(long)]
+    pub no_render: bool,
+}
+
+/// `params.json`: what produced a sample.
+#[derive(Clone, Copy, Serialize)]
+struct Params<'a> {
+    text: &'a str,
+    seed: u64,
+    steps: usize,
+    diffusion_steps: usize,
+    guidance: f32,
+    truncation: f32,
+    temperature: f32,
+    length_frames: Option<usize>,
+    frames: usize,
+    schedule: &'static str,
+    model: &'a str,
+    backend: &'static str,
+}
+
+/// `tokens.json`: the sampled ids.
+#[derive(Serialize)]
+struct Tokens<'a> {
+    codebook_size: usize,
+    pad_id: usize,
+    /// The motion's tokens (before the first `[PAD]`).
+    tokens: &'a [u32],
+    /// All positions, `[PAD]` included.
+    ids: &'a [u32],
+}
+
+/// A loaded diffusion run with its VQ-VAE: everything generation needs.
+pub struct Generator {
+    diffusion: TrainedDiffusion<Backend>,
+    vq: TrainedVq<Backend>,
+    model_dir: PathBuf,
+}
+
+impl Generator {
+    /// Load a diffusion run and the VQ-VAE copied into it.
+    pub fn load(model_dir: &Path) -> anyhow::Result<Generator> {
+        let device = backend::device();
+        let diffusion = load_run::<Backend>(model_dir, &device)
+            .with_context(|| format!("cannot load the diffusion run {}", model_dir.display()))?;
+        let vq_dir = model_dir.join(VQ_DIR);
+        let vq = m2dm_vq::train::load_run::<Backend>(&vq_dir, &device)
+            .with_context(|| format!("cannot load the VQ-VAE of {} from {}", model_dir.display(), vq_dir.display()))?;
+        if vq.model.codebook_size() != diffusion.config.model.denoiser.num_codes {
+            bail!(
+                "{}: the diffusion model is for {} codes but its VQ-VAE has {}",
+                model_dir.display(),
+                diffusion.config.model.denoiser.num_codes,
+                vq.model.codebook_size()
+            );
+        }
+        Ok(Generator { diffusion, vq, model_dir: model_dir.to_path_buf() })
+    }
+
+    /// Frames per token.
+    pub fn rate(&self) -> usize {
+        self.vq.model.rate()
+    }
+
+    /// Longest motion, frames.
+    pub fn max_frames(&self) -> usize {
+        self.diffusion.config.model.denoiser.max_tokens * self.rate()
+    }
+
+    /// Checks a requested length in frames and turns it into tokens.
+    pub fn length_tokens(&self, frames: usize) -> anyhow::Result<usize> {
+        let rate = self.rate();
+        if frames == 0 || frames > self.max_frames() || !frames.is_multiple_of(rate) {
+            bail!("--length {frames}: a length must be a multiple of {rate} frames in {rate}..={}", self.max_frames());
+        }
+        Ok(frames / rate)
+    }
+
+    /// Samples token sequences, one per seed.
+    pub fn sample(
+        &self,
+        text: &str,
+        length_frames: Option<usize>,
+        config: &SampleConfig,
+        count: usize,
+    ) -> anyhow::Result<Vec<Sampled>> {
+        if text.trim().is_empty() {
+            bail!("the text is empty; say what the motion should show, for example --text \"a person walks forward\"");
+        }
+        let length = length_frames.map(|f| self.length_tokens(f)).transpose()?;
+        let device = backend::device();
+        let schedule = self.diffusion.log_schedule(&device);
+        let request = SampleRequest { text: text.to_owned(), length, known: Vec::new() };
+        // One call per sample, each with its own seed, so sample i does not depend on --count.
+        (0..count)
+            .map(|i| {
+                let config = SampleConfig { seed: config.seed + i as u64, ..config.clone() };
+                let mut out =
+                    sample(&self.diffusion.model, &schedule, std::slice::from_ref(&request), &config, &device)?;
+                Ok(out.remove(0))
+            })
+            .collect()
+    }
+
+    /// De-normalised features of a token sequence.
+    pub fn decode(&self, tokens: &[u32]) -> anyhow::Result<Features> {
+        if tokens.is_empty() {
+            bail!("the sampled motion has no token");
+        }
+        let device = backend::device();
+        let ids: Vec<usize> = tokens.iter().map(|&t| t as usize).collect();
+        let (features, frames) = self.vq.model.decode_ids(&[ids], &device)?;
+        let dim = self.vq.model.feature_dim();
+        let mut values: Vec<f32> = features.into_data().iter::<f32>().take(frames[0] * dim).collect();
+        self.vq.stats.denormalize(&mut values);
+        Ok(Features::new(dim, values)?)
+    }
+
+    /// Which schedule the model was trained with.
+    pub fn schedule_name(&self) -> &'static str {
+        if self.diffusion.priorities.is_some() { "per-code" } else { "uniform" }
+    }
+}
+
+/// Write one sample's files into `dir`.
+fn write_sample(
+    generator: &Generator,
+    sampled: &Sampled,
+    params: &Params<'_>,
+    dir: &Path,
+    render_files: bool,
+) -> anyhow::Result<usize> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let features = generator.decode(&sampled.tokens)?;
+    let layout = generator.vq.config.dataset.layout();
+    let joints = recover_from_ric(&features, &layout)?;
+    let frames = features.frames();
+    let a = features.into_array();
+    npy::write_f32(&dir.join("features.npy"), &a.shape, &a.data)?;
+    let j = joints.clone().into_array();
+    npy::write_f32(&dir.join("joints.npy"), &j.shape, &j.data)?;
+    let tokens = Tokens {
+        codebook_size: generator.vq.model.codebook_size(),
+        pad_id: generator.vq.model.codebook_size(),
+        tokens: &sampled.tokens,
+        ids: &sampled.ids,
+    };
+    npy::write_atomic(&dir.join("tokens.json"), serde_json::to_string_pretty(&tokens)?.as_bytes())?;
+    let params = Params { frames, ..*params };
+    npy::write_atomic(&dir.join("params.json"), serde_json::to_string_pretty(&params)?.as_bytes())?;
+    if render_files {
+        let fps = f64::from(layout.fps);
+        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, units: bvh::Units::Metres })?;
+        let options = render::RenderOptions { fps, title: Some(params.text.to_owned()), ..Default::default() };
+        render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
+    }
+    Ok(frames)
+}
+
+/// Run `m2dm generate`.
+pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
+    if args.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let started = Instant::now();
+    let generator = Generator::load(&args.model)?;
+    let config = SampleConfig {
+        steps: args.steps,
+        guidance: args.guidance,
+        truncation: args.truncation,
+        temperature: args.temperature,
+        seed: args.seed,
+    };
+    let diffusion_steps = generator.diffusion.schedule.steps();
+    config.validate(diffusion_steps)?;
+    let samples = generator.sample(&args.text, args.length, &config, args.count)?;
+    let sampled_in = started.elapsed().as_secs_f64();
+    for (i, sampled) in samples.iter().enumerate() {
+        let dir = if args.count == 1 { args.out.clone() } else { args.out.join(format!("{i:03}")) };
+        let model = generator.model_dir.display().to_string();
+        let params = Params {
+            text: &args.text,
+            seed: args.seed + i as u64,
+            steps: config.steps.unwrap_or(diffusion_steps),
+            diffusion_steps,
+            guidance: args.guidance,
+            truncation: args.truncation,
+            temperature: args.temperature,
+            length_frames: args.length,
+            frames: 0,
+            schedule: generator.schedule_name(),
+            model: &model,
+            backend: backend::NAME,
+        };
+        let frames = write_sample(&generator, sampled, &params, &dir, !args.no_render)?;
+        eprintln!("{}: {} tokens, {frames} frames -> {}", i, sampled.tokens.len(), dir.display());
+    }
+    eprintln!(
+        "sampled {} motion(s) in {sampled_in:.1} s, total {:.1} s ({} backend, {})",
+        samples.len(),
+        started.elapsed().as_secs_f64(),
+        backend::NAME,
+        <Backend as burn::tensor::backend::Backend>::name(&backend::device())
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,219 @@
+//! `m2dm train diffusion`: the text-conditioned discrete diffusion model on the tokens of a VQ-VAE run.
+//!
+//! The diffusion run is made self-contained: the VQ-VAE it decodes with (config, weights, Mean/Std) is copied into
+//! `RUN/vq/`, so `m2dm generate --model RUN` needs nothing else.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use m2dm_core::dataset::Split;
+use m2dm_core::run::RunDir;
+use m2dm_core::tokens::{TokenFile, token_path};
+use m2dm_diffusion::data::TokenDataset;
+use m2dm_diffusion::train::{DiffusionTrainConfig, train};
+use serde::Deserialize;
+
+use crate::backend::{self, Backend, TrainBackend};
+use crate::cli::train::{Preset, load_split};
+use crate::progress::Bar;
+
+/// Where a diffusion run keeps its copy of the VQ-VAE.
+pub const VQ_DIR: &str = "vq";
+
+/// Arguments of `m2dm train diffusion`.
+#[derive(Debug, Args)]
+pub struct TrainDiffusionArgs {
+    /// The VQ-VAE run whose tokens to learn (RUN/tokens/SPLIT.jsonl; written first if missing).
+    #[arg(long)]
+    pub vq: PathBuf,
+    /// The dataset directory the VQ-VAE run tokenises (used when its token files are missing).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Per-code priorities (PRIORITY.json of `m2dm priority`); without it, the uniform base schedule.
+    #[arg(long, conflicts_with = "resume")]
+    pub priority: Option<PathBuf>,
+    /// Run directory: config.json, vocabulary.json, log.jsonl, checkpoints, model.mpk, and a copy of the VQ-VAE.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A JSON training config (print a complete one with --print-config). Missing fields take the tiny preset's.
+    #[arg(long, conflicts_with = "resume")]
+    pub config: Option<PathBuf>,
+    /// Preset used when no --config is given.
+    #[arg(long, value_enum, default_value = "tiny", conflicts_with = "resume")]
+    pub preset: Preset,
+    /// Override the number of optimisation steps.
+    #[arg(long, conflicts_with = "resume")]
+    pub steps: Option<u64>,
+    /// Override the seed.
+    #[arg(long, conflicts_with = "resume")]
+    pub seed: Option<u64>,
+    /// Continue the run in --out from its last checkpoint, with its saved config.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the config this command would use, as JSON, and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// The fields of a PRIORITY.json that the schedule needs.
+#[derive(Deserialize)]
+struct PriorityFile {
+    scores: Vec<f32>,
+    codebook_size: usize,
+}
+
+fn read_priorities(path: &Path, codebook_size: usize) -> anyhow::Result<Vec<f32>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let file: PriorityFile =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a priority file", path.display()))?;
+    if file.codebook_size != codebook_size {
+        bail!(
+            "{} holds priorities for a codebook of {} codes, but the VQ-VAE has {codebook_size}",
+            path.display(),
+            file.codebook_size
+        );
+    }
+    if file.scores.len() != codebook_size + 1 {
+        bail!(
+            "{}: expected {} scores (one per code, then [PAD]), found {}",
+            path.display(),
+            codebook_size + 1,
+            file.scores.len()
+        );
+    }
+    if let Some((i, s)) = file.scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
+        bail!("{}: score {i} is {s}; scores must be finite and non-negative", path.display());
+    }
+    Ok(file.scores)
+}
+
+/// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
+fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
+    let path = token_path(vq_run, split.name());
+    if !path.is_file() {
+        let device = backend::device();
+        let vq = m2dm_vq::train::load_run::<Backend>(vq_run, &device)?;
+        let dataset = load_split(data, vq.config.dataset, split)?;
+        let file = m2dm_vq::train::tokenize(&vq, &dataset, split.name(), &vq_run.display().to_string(), 64, &device)?;
+        file.write(&path)?;
+        eprintln!("tokenised the {split} split: {} items -> {}", file.items.len(), path.display());
+    }
+    Ok(TokenFile::read(&path)?)
+}
+
+fn token_dataset(file: &TokenFile, codebook_size: usize) -> anyhow::Result<TokenDataset> {
+    if file.header.codebook_size != codebook_size {
+        bail!(
+            "the {} tokens come from a codebook of {} codes, but the VQ-VAE has {codebook_size}; run `m2dm tokenize` again",
+            file.header.split,
+            file.header.codebook_size
+        );
+    }
+    let (data, skipped) = TokenDataset::from_token_file(file)?;
+    if skipped > 0 {
+        eprintln!("warning: {skipped} {} item(s) without a caption are left out", file.header.split);
+    }
+    Ok(data)
+}
+
+/// Copy what decoding needs of a VQ-VAE run into `RUN/vq/`.
+fn copy_vq(vq_run: &Path, run: &Path) -> anyhow::Result<()> {
+    let dest = run.join(VQ_DIR);
+    std::fs::create_dir_all(&dest).with_context(|| format!("cannot create {}", dest.display()))?;
+    for name in [m2dm_core::run::CONFIG_FILE, m2dm_vq::train::MODEL_FILE, "Mean.npy", "Std.npy"] {
+        let from = vq_run.join(name);
+        if !from.is_file() {
+            bail!("{} is missing: is {} a finished VQ-VAE run?", from.display(), vq_run.display());
+        }
+        let bytes = std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
+        m2dm_core::npy::write_atomic(&dest.join(name), &bytes)?;
+    }
+    Ok(())
+}
+
+fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig> {
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a valid diffusion training config", path.display()))?
+        }
+        None => match args.preset {
+            Preset::Tiny => DiffusionTrainConfig::tiny(),
+            Preset::Paper => DiffusionTrainConfig::paper(),
+        },
+    };
+    if let Some(steps) = args.steps {
+        config.steps = steps;
+    }
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    Ok(config)
+}
+
+/// Run `m2dm train diffusion`.
+pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
+    let vq_config: m2dm_vq::train::VqTrainConfig = RunDir::open(&args.vq)
+        .and_then(|r| r.config())
+        .with_context(|| format!("{} is not a VQ-VAE run", args.vq.display()))?;
+    let codebook_size = vq_config.model.codebook_size;
+    let train_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Train)?, codebook_size)?;
+    let val_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Val)?, codebook_size)?;
+
+    let (config, run, vocabulary, priorities) = if args.resume {
+        let run = RunDir::resume(&args.out)?;
+        let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
+            .with_context(|| format!("cannot resume {}", args.out.display()))?;
+        let vocabulary = trained.model.text.vocabulary().clone();
+        (trained.config, run, vocabulary, trained.priorities)
+    } else {
+        let priorities = args.priority.as_deref().map(|p| read_priorities(p, codebook_size)).transpose()?;
+        let (config, vocabulary) = base_config(&args)?.for_data(&train_data);
+        config.validate().context("invalid diffusion training config")?;
+        if args.print_config {
+            println!("{}", serde_json::to_string_pretty(&config)?);
+            return Ok(ExitCode::SUCCESS);
+        }
+        let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
+        copy_vq(&args.vq, &args.out)?;
+        (config, run, vocabulary, priorities)
+    };
+    eprintln!(
+        "training the diffusion model on {} sequences ({} validation), {} words, {} codes, {} schedule, with the {} backend; run: {}",
+        train_data.len(),
+        val_data.len(),
+        vocabulary.len(),
+        codebook_size,
+        if priorities.is_some() { "per-code" } else { "uniform" },
+        backend::NAME,
+        args.out.display()
+    );
+    let device = backend::device();
+    let summary = train::<TrainBackend>(
+        &config,
+        &run,
+        &vocabulary,
+        priorities.as_deref(),
+        &train_data,
+        Some(&val_data),
+        &device,
+        &mut Bar::new(),
+        None,
+    )?;
+    if let Some(v) = summary.validation {
+        eprintln!(
+            "done: {} steps ({} new) in {:.0} s; validation vlb {:.4}, aux {:.4}, x0 accuracy {:.1}%",
+            summary.steps,
+            summary.new_steps,
+            summary.seconds,
+            v.vlb,
+            v.aux,
+            100.0 * v.x0_accuracy
+        );
+    }
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
