@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod bench;
 pub mod data;
 pub mod generate;
 pub mod metrics;
@@ -42,6 +43,9 @@ pub enum Command {
     /// Using a trained VQ-VAE: reconstruct a motion through its tokens, codebook usage.
     #[command(subcommand)]
     Vq(vq::VqCommand),
+    /// Benchmarks on this machine, JSON on stdout: the VQ-VAE training step and tokenising.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
     /// Generate motion from text with a trained diffusion model: features, joints, tokens, BVH and GIF.
     Generate(generate::GenerateArgs),
 }
@@ -56,6 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(cmd) => train::run(cmd),
         Command::Tokenize(args) => tokenize::run(args),
         Command::Vq(cmd) => vq::run(cmd),
+        Command::Bench(cmd) => bench::run(cmd),
         Command::Generate(args) => generate::run(args),
     }
 }

@@ -119,7 +119,14 @@ impl VqVaeConfig {
     }
 
     /// A small model for tests and the demo: width 64, 2 + 2 layers, 4 heads, feed-forward 128, 256 codes of width
-    /// 32, no dropout; the paper's rate, losses and switches.
+    /// 8, no dropout; the paper's rate, losses and switches.
+    ///
+    /// The code width is 8, not 32, because of codebook collapse. On the unit sphere of 32 dimensions, 256 codes
+    /// that L_orth spreads out sit far from wherever the encoder's latents lie, and a code that no latent picks
+    /// gets no codebook gradient and never returns. On the 2000-clip synthetic set a width of 32 kept 8–16 codes in
+    /// use. On the sphere of 8 dimensions, 256 spread codes cover it densely (a latent is some 30° from its nearest
+    /// code), and usage grew with training. The low-dimensional lookup is ViT-VQGAN's (Yu et al., 2022), which is
+    /// also where the paper's l2-normalised codebook comes from. README has the measured runs.
     pub fn tiny(feature_dim: usize) -> Self {
         Self::new(feature_dim)
             .with_width(64)
@@ -128,7 +135,7 @@ impl VqVaeConfig {
             .with_heads(4)
             .with_ff_dim(128)
             .with_codebook_size(256)
-            .with_code_dim(32)
+            .with_code_dim(8)
             .with_dropout(0.0)
     }
 

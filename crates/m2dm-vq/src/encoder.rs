@@ -145,12 +145,22 @@ impl<B: Backend> MotionEncoder<B> {
 
 /// The decoder `D`: (quantised) latents `[batch, tokens, d]` to features `[batch, tokens · rate, D]`.
 ///
-/// The mirror image of [`MotionEncoder`]: Linear `d → width`; sinusoidal positions; a pre-norm transformer encoder
-/// with a token padding mask; LayerNorm; per resampling stage of factor `s` (in reverse order), nearest-neighbour
-/// upsampling by `s` (each position repeated `s` times), a convolution `width → width` of kernel 3 and padding 1,
-/// GELU; Linear `width → D`. Padded positions are zeroed after every step that mixes positions.
+/// The mirror image of [`MotionEncoder`]: a fixed input scale (see below); Linear `d → width`; sinusoidal
+/// positions; a pre-norm transformer encoder with a token padding mask; LayerNorm; per resampling stage of factor
+/// `s` (in reverse order), nearest-neighbour upsampling by `s` (each position repeated `s` times), a convolution
+/// `width → width` of kernel 3 and padding 1, GELU; Linear `width → D`. Padded positions are zeroed after every step
+/// that mixes positions.
+///
+/// With [`l2_normalize`](VqVaeConfig::l2_normalize) the decoder receives unit codes and multiplies them by `√d`
+/// first, so that each input element has unit scale, the scale of the sinusoidal positions added after the input
+/// Linear. Unscaled, a unit code of width `d` gives the input Linear outputs about `√d` times smaller than the
+/// positions: the decoder starts out all but blind to its codes, learns the mean motion first, and while it does
+/// the encoder's latents drift away from the codebook: one of the two causes of the tiny model's collapse to 8–16
+/// of 256 codes on the synthetic data (see [`VqVaeConfig::tiny`]). Without l2 normalisation the raw codes are used
+/// as they are.
 #[derive(Module, Debug)]
 pub struct MotionDecoder<B: Backend> {
+    input_scale: f64,
     input: Linear<B>,
     transformer: TransformerEncoder<B>,
     norm: LayerNorm<B>,
@@ -166,7 +176,9 @@ impl<B: Backend> MotionDecoder<B> {
             .into_iter()
             .map(|_| TemporalConv::new(width, 3, 1, (1, 1), device))
             .collect();
+        let input_scale = if config.l2_normalize { (config.code_dim as f64).sqrt() } else { 1.0 };
         Self {
+            input_scale,
             input: LinearConfig::new(config.code_dim, width).init(device),
             transformer: transformer(config, config.decoder_layers, device),
             norm: LayerNormConfig::new(width).init(device),
@@ -189,7 +201,7 @@ impl<B: Backend> MotionDecoder<B> {
         let mut valid = token_lengths.to_vec();
         let pad = pad_mask(&valid, tokens, &device);
         let latents = zero_padding(latents, &pad);
-        let h = zero_padding(self.input.forward(latents), &pad); // [batch, tokens, width]
+        let h = zero_padding(self.input.forward(latents * self.input_scale), &pad); // [batch, tokens, width]
         let [batch, _, width] = h.dims();
         let h = h + sinusoids(tokens, width, &device);
         let h = self.transformer.forward(TransformerEncoderInput::new(h).mask_pad(pad.clone()));

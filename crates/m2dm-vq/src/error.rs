@@ -104,4 +104,7 @@ pub enum Error {
     /// A dataset, run-directory or file error from m2dm-core (it names the file).
     #[error(transparent)]
     Core(#[from] m2dm_core::Error),
+    /// The backend failed to finish queued work (on [`Backend::sync`](burn::tensor::backend::Backend::sync)).
+    #[error("the backend failed to finish its work")]
+    Backend(#[from] burn::tensor::backend::ExecutionError),
 }

@@ -7,6 +7,7 @@
 //! - [`quantizer`]: the lookup on the unit sphere (eq. 1) and the orthogonal regulariser (eq. 3).
 //! - [`loss`]: the loss terms ([`VqLosses`]).
 //! - [`usage`]: codebook usage statistics (Fig. 6).
+//! - [`train`]: the training loop, tokenising, reconstruction; [`bench`](mod@bench): timing them.
 //!
 //! Everything that touches tensors is generic over a burn [`Backend`](burn::tensor::backend::Backend); this crate
 //! enables no backend.
@@ -22,7 +23,7 @@
 //!   └ Linear D→W ─ per stage s: conv W→W (kernel 2s, stride s, zero padding ⌊s/2⌋ | ⌈s/2⌉) + GELU
 //!   └ + sinusoidal positions ─ pre-norm TransformerEncoder (padding mask) ─ LayerNorm ─ Linear W→d
 //! latents z [B, T/r, d] ─ l2 ─ nearest code (eq. 1) ─ straight-through ẑ + sg[ĉ − ẑ]
-//!   └ Linear d→W ─ + positions ─ pre-norm TransformerEncoder (padding mask) ─ LayerNorm
+//!   └ ·√d (l2 on) ─ Linear d→W ─ + positions ─ pre-norm TransformerEncoder (padding mask) ─ LayerNorm
 //!   └ per stage s (reversed): repeat each position s times ─ conv W→W (kernel 3, padding 1) + GELU ─ Linear W→D
 //! reconstruction [B, T, D]
 //! ```
@@ -54,6 +55,7 @@
 //! Dead-code restart (beyond the paper) is not automatic: [`VqVae::restart_codes`] replaces chosen codes with
 //! chosen latents, for a training loop that wants it.
 
+pub mod bench;
 pub mod config;
 pub mod encoder;
 pub mod error;

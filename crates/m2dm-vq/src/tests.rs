@@ -73,7 +73,7 @@ fn downsampling_by_four_gives_16_and_49_tokens() {
         let out = model.forward(x, &[frames, frames - 8]).expect("valid input");
         assert_eq!(out.reconstruction.dims(), [2, frames, DIM]);
         assert_eq!(out.indices.dims(), [2, tokens]);
-        assert_eq!(out.latents.dims(), [2, tokens, 32]);
+        assert_eq!(out.latents.dims(), [2, tokens, 8]);
         assert_eq!(out.token_lengths, vec![tokens, tokens - 2]);
         let ids = ints(out.indices);
         assert!(ids[..tokens].iter().all(|&id| (0..256).contains(&id)), "{ids:?}");
@@ -300,7 +300,7 @@ fn orthogonal_switch_removes_the_term_from_the_total() {
         let unused = usage.counts().iter().position(|&c| c == 0).expect("32 tokens leave codes unused");
         let grads = out.losses.total.backward();
         let grad = model.codebook.grad(&grads).expect("the codebook loss reaches the codebook");
-        let row = grad.slice([unused..unused + 1, 0..32]).abs().sum().into_scalar();
+        let row = grad.slice(unused..unused + 1).abs().sum().into_scalar();
         assert_eq!(row > 0.0, orthogonal, "unused code {unused}: gradient {row}");
     }
 }
@@ -309,23 +309,25 @@ fn orthogonal_switch_removes_the_term_from_the_total() {
 fn restart_replaces_exactly_the_given_codes() {
     let device = Default::default();
     let model = tiny::<TestAutodiffBackend>(&device);
+    let d = model.code_dim();
     let before = floats(model.codebook().inner());
     let id = model.codebook.id;
-    let vectors = Tensor::<TestAutodiffBackend, 2>::from_data(TensorData::new(pseudo_random(64, 8), [2, 32]), &device);
+    let vectors =
+        Tensor::<TestAutodiffBackend, 2>::from_data(TensorData::new(pseudo_random(2 * d, 8), [2, d]), &device);
     let model = model.restart_codes(&[3, 200], vectors.clone()).expect("valid restart");
     assert_eq!(model.codebook.id, id, "the parameter keeps its id");
     assert!(model.codebook.val().is_require_grad());
     let after = floats(model.codebook().inner());
     for k in 0..256 {
-        let row = &after[k * 32..(k + 1) * 32];
+        let row = &after[k * d..(k + 1) * d];
         match k {
-            3 => assert_eq!(row, &floats(vectors.clone().inner())[..32]),
-            200 => assert_eq!(row, &floats(vectors.clone().inner())[32..]),
-            _ => assert_eq!(row, &before[k * 32..(k + 1) * 32]),
+            3 => assert_eq!(row, &floats(vectors.clone().inner())[..d]),
+            200 => assert_eq!(row, &floats(vectors.clone().inner())[d..]),
+            _ => assert_eq!(row, &before[k * d..(k + 1) * d]),
         }
     }
     assert!(matches!(
-        model.clone().restart_codes(&[256], vectors.clone().slice([0..1, 0..32])),
+        model.clone().restart_codes(&[256], vectors.clone().slice(0..1)),
         Err(Error::IdOutOfRange { id: 256, .. })
     ));
     assert!(matches!(model.restart_codes(&[1], vectors), Err(Error::Shape { .. })));
@@ -387,26 +389,4 @@ fn tiny_model_overfits_eight_clips() {
     }
     eprintln!("overfit: reconstruction {initial:.4} -> {last:.4} ({:.1}x) in {steps} steps", initial / last);
     assert!(last * 10.0 <= initial, "reconstruction error fell from {initial} to {last} only, in {steps} steps");
-}
-
-/// Rough timing of one training step (forward + backward) at batch 32 × 64 frames, for the report; not a test.
-/// `cargo test -p m2dm-vq --release -- --ignored --nocapture step_timing`
-#[test]
-#[ignore = "timing, run by hand"]
-fn step_timing() {
-    let device = Default::default();
-    for (name, config) in [("tiny", VqVaeConfig::tiny(263)), ("paper", VqVaeConfig::humanml3d())] {
-        let model = config.init::<TestAutodiffBackend>(&device).expect("valid");
-        let x = tensor::<TestAutodiffBackend>(pseudo_random(32 * 64 * 263, 12), [32, 64, 263], &device);
-        let lengths = [64; 32];
-        let mut times = Vec::new();
-        for _ in 0..4 {
-            let started = std::time::Instant::now();
-            let out = model.forward(x.clone(), &lengths).expect("valid");
-            let grads = out.losses.total.backward();
-            let _ = model.encoder.input.weight.grad(&grads).expect("gradient").into_data();
-            times.push(started.elapsed().as_secs_f64());
-        }
-        eprintln!("{name}: forward+backward at [32, 64, 263]: {:?} s (first includes parameter init)", times);
-    }
 }

@@ -1,0 +1,73 @@
+//! `m2dm bench vq`: the JSON report has its keys and sane values (no timing assertions: the
+//! numbers depend on the machine, and this is a debug binary).
+
+#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
+
+mod common;
+
+use common::cli::{m2dm, s, stderr};
+
+fn positive(v: &serde_json::Value, key: &str) -> f64 {
+    let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} missing or not a number in {v}"));
+    assert!(x.is_finite() && x > 0.0, "{key} = {x}");
+    x
+}
+
+/// The tiny preset at the default batch 32 × 64 frames, one timed step and no warm-up (a few seconds in a debug
+/// build); a small synthetic tokenising set in memory.
+#[test]
+fn bench_vq_reports_step_timings_and_tokenising_throughput() {
+    let o = m2dm(&["bench", "vq", "--preset", "tiny", "--iters", "1", "--warmup", "0", "--clips", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["bench"], "vq");
+    assert_eq!(r["preset"], "tiny");
+    assert!(r["backend"].is_string());
+    let step = &r["train_step"];
+    assert_eq!((step["batch"].as_u64(), step["frames"].as_u64()), (Some(32), Some(64)));
+    assert_eq!((step["iters"].as_u64(), step["warmup"].as_u64()), (Some(1), Some(0)));
+    let median = positive(step, "median_s");
+    // One timed step: every summary is that step's time.
+    for key in ["mean_s", "min_s", "max_s"] {
+        assert_eq!(positive(step, key), median, "{key}");
+    }
+    assert!((positive(step, "steps_per_s") * median - 1.0).abs() < 1e-9);
+    positive(step, "last_loss");
+    // The tiny model on 263-dim features has tens of thousands of parameters, not millions.
+    let params = step["params"].as_u64().unwrap();
+    assert!((10_000..1_000_000).contains(&params), "{params}");
+
+    let tok = &r["tokenize"];
+    assert_eq!(tok["clips"].as_u64(), Some(3), "{tok}");
+    let items = tok["items"].as_u64().unwrap();
+    assert!(items >= 3, "whole clips and sub-clips: {items}");
+    // 40 to 196 frames per item at 4 frames per token.
+    let tokens = tok["tokens"].as_u64().unwrap();
+    assert!((10 * items..=49 * items).contains(&tokens), "{tokens} tokens for {items} items");
+    let seconds = positive(tok, "seconds");
+    assert!((positive(tok, "tokens_per_s") * seconds - tokens as f64).abs() < 1e-6 * tokens as f64);
+    positive(tok, "clips_per_s");
+    assert!(tok["source"].as_str().unwrap().starts_with("synthetic"));
+    if cfg!(target_os = "linux") {
+        assert!(positive(&r, "peak_rss_mib") >= positive(step, "peak_rss_mib"));
+    }
+}
+
+#[test]
+fn bench_vq_tokenises_a_dataset_directory_and_rejects_bad_sizes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("synth");
+    assert!(m2dm(&["data", "synth", "--out", s(&data), "--clips", "10"]).status.success());
+    let o =
+        m2dm(&["bench", "vq", "--iters", "1", "--warmup", "0", "--batch", "1", "--frames", "8", "--data", s(&data)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // Every split: the clips of train, val and test together.
+    assert_eq!(r["tokenize"]["clips"].as_u64(), Some(10), "{}", r["tokenize"]);
+    assert_eq!(r["tokenize"]["source"].as_str(), Some(s(&data)));
+
+    let o = m2dm(&["bench", "vq", "--frames", "30", "--no-tokenize"]);
+    assert!(!o.status.success() && stderr(&o).contains("multiple of the downsampling rate 4"), "{}", stderr(&o));
+    let o = m2dm(&["bench", "vq", "--iters", "0"]);
+    assert!(!o.status.success() && stderr(&o).contains("--iters"), "{}", stderr(&o));
+}
