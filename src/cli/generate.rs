@@ -25,9 +25,10 @@ use crate::export::{bvh, render};
 /// Arguments of `m2dm generate`.
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
-    /// The diffusion run (from `m2dm train diffusion`).
+    /// The diffusion run (from `m2dm train diffusion`). Default: $M2DM_MODEL, else the shipped model
+    /// (`models/default` of the source tree).
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// What the motion should show, for example "a person walks forward".
     #[arg(long)]
     pub text: String,
@@ -58,6 +59,27 @@ pub struct GenerateArgs {
     /// Do not write motion.bvh and motion.gif.
     #[arg(long)]
     pub no_render: bool,
+}
+
+/// The shipped default model: `models/default` in the source tree this binary was built from.
+pub const DEFAULT_MODEL_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default");
+
+/// The model directory to use: `--model`, else `$M2DM_MODEL`, else the shipped default model.
+pub fn model_dir(given: Option<&Path>) -> anyhow::Result<PathBuf> {
+    if let Some(dir) = given {
+        return Ok(dir.to_path_buf());
+    }
+    if let Some(dir) = std::env::var_os("M2DM_MODEL") {
+        return Ok(PathBuf::from(dir));
+    }
+    let shipped = PathBuf::from(DEFAULT_MODEL_DIR);
+    if !shipped.join("config.json").is_file() {
+        bail!(
+            "no --model given, and the shipped default model is missing at {} (set --model RUN or M2DM_MODEL)",
+            shipped.display()
+        );
+    }
+    Ok(shipped)
 }
 
 /// `params.json`: what produced a sample.
@@ -221,7 +243,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
         bail!("--count must be at least 1");
     }
     let started = Instant::now();
-    let generator = Generator::load(&args.model)?;
+    let generator = Generator::load(&model_dir(args.model.as_deref())?)?;
     let config = SampleConfig {
         steps: args.steps,
         guidance: args.guidance,
