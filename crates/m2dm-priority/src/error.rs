@@ -36,12 +36,46 @@ pub enum Error {
         /// Length of the table.
         found: usize,
     },
-    /// A priority score is NaN or infinite.
-    #[error("priority score of category {index} is not finite: {value}")]
+    /// The code counts of a score table are not one per code.
+    #[error("expected {expected} code counts (K), found {found}")]
+    CountLength {
+        /// `K`.
+        expected: usize,
+        /// Length of the counts.
+        found: usize,
+    },
+    /// A priority score is NaN, infinite or negative.
+    #[error("priority score of category {index} is not a finite non-negative number: {value}")]
     NonFiniteScore {
         /// Category id (`K` is `[PAD]`).
         index: usize,
         /// The score.
         value: f32,
     },
+    /// A measure that is not a function of code frequencies was asked of the static assessment.
+    #[error("{measure:?} is not a static measure (use self_information or entropy_term)")]
+    NotStatic {
+        /// The measure asked for.
+        measure: crate::Measure,
+    },
+    /// A configuration field holds a bad value.
+    #[error("invalid config: {field} {reason}")]
+    InvalidConfig {
+        /// The field.
+        field: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// There is nothing to work on.
+    #[error("{0}")]
+    Empty(&'static str),
+    /// A masking episode or batch is malformed (lengths, masks, actions).
+    #[error("bad masking episode: {0}")]
+    Episode(String),
+    /// A run directory, checkpoint or file error from m2dm-core (it names the file).
+    #[error(transparent)]
+    Core(#[from] m2dm_core::Error),
+    /// An error of the VQ-VAE (decoding).
+    #[error(transparent)]
+    Vq(#[from] m2dm_vq::Error),
 }

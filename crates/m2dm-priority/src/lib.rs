@@ -4,19 +4,21 @@
 //! A priority score `F_k` is given to every code `k` of the VQ codebook, plus one to `[PAD]`; the diffusion
 //! crate warps each code's noise schedule by it (important codes are corrupted later, so restored first).
 //!
-//! So far this crate holds the score table ([`priorities`]) and the static assessment from token frequencies
-//! ([`static_priority`]). The dynamic assessment (an RL masking agent against the VQ decoder) comes later; it
-//! produces the same [`Priorities`].
+//! - [`priorities`]: the score table ([`Priorities`]), what `PRIORITY.json` holds.
+//! - [`static_priority`]: the static assessment from token frequencies.
+//! - [`dynamic`]: the dynamic assessment, an RL masking agent against the VQ decoder; it produces the same
+//!   [`Priorities`].
 //!
 //! # Token ids
 //!
 //! Token sequences hold code ids `0..K` and the padding id `K` (`[PAD]`, filling a sequence after the motion
 //! ends), as in `m2dm-diffusion`.
 
+pub mod dynamic;
 pub mod error;
 pub mod priorities;
 pub mod static_priority;
 
 pub use error::Error;
 pub use priorities::Priorities;
-pub use static_priority::{CodeFrequencies, Measure, static_priorities};
+pub use static_priority::{CodeFrequencies, Measure, Method, static_priorities};

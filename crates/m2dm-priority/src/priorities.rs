@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Measure};
+use crate::{Error, Measure, Method};
 
 /// Priority scores `F_k` of the `K` codes of a codebook, then of `[PAD]`.
 ///
@@ -10,14 +10,35 @@ use crate::{Error, Measure};
 /// importance" and gives code `k` the base noise schedule; `F_k > 1` delays its corruption. The `[PAD]` score is
 /// the last entry (id `K`). This is what `PRIORITY.json` stores and what the diffusion crate's per-code schedule
 /// reads (as a plain slice, [`scores`](Self::scores)).
+///
+/// # `PRIORITY.json`
+///
+/// ```json
+/// {"scores": [0.91, 1.73, ..., 1.0], "method": "static", "measure": "self_information", "codebook_size": 256,
+///  "vq_run": "runs/vq", "counts": [120, 3, ...]}
+/// ```
+///
+/// `method` is `static` or `dynamic`; `measure` is `self_information`, `entropy_term` (static) or
+/// `mean_masking_step` (dynamic); `vq_run` is the VQ-VAE run whose tokens were assessed and `counts` the
+/// occurrences of each code in them (both absent when unknown).
+/// `m2dm train diffusion --priority` refuses a file whose `codebook_size` is not the VQ-VAE's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Priorities {
     /// `K + 1` scores: codes `0..K`, then `[PAD]`.
     pub scores: Vec<f32>,
-    /// How the scores were assessed.
+    /// The assessment that produced the scores.
+    pub method: Method,
+    /// What the scores measure.
     pub measure: Measure,
     /// Number of codes `K`.
     pub codebook_size: usize,
+    /// The VQ-VAE run whose tokens were assessed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vq_run: Option<String>,
+    /// Occurrences of each code `0..K` in the assessed training tokens, when known (plots use them to leave out
+    /// codes that never occur, whose scores are a convention, not a measurement).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub counts: Option<Vec<u64>>,
 }
 
 impl Priorities {
@@ -40,7 +61,13 @@ impl Priorities {
         self.scores.get(self.codebook_size).copied()
     }
 
-    /// Checks a table read from elsewhere (a `PRIORITY.json`): `K + 1` scores, all finite.
+    /// The same table, recording the VQ-VAE run it came from.
+    pub fn with_vq_run(mut self, vq_run: impl Into<String>) -> Self {
+        self.vq_run = Some(vq_run.into());
+        self
+    }
+
+    /// Checks a table read from elsewhere (a `PRIORITY.json`): `K + 1` scores, all finite and non-negative.
     ///
     /// # Errors
     ///
@@ -53,7 +80,12 @@ impl Priorities {
         if self.scores.len() != expected {
             return Err(Error::ScoreCount { expected, found: self.scores.len() });
         }
-        match self.scores.iter().enumerate().find(|(_, s)| !s.is_finite()) {
+        if let Some(counts) = &self.counts
+            && counts.len() != self.codebook_size
+        {
+            return Err(Error::CountLength { expected: self.codebook_size, found: counts.len() });
+        }
+        match self.scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
             Some((index, &value)) => Err(Error::NonFiniteScore { index, value }),
             None => Ok(()),
         }
@@ -66,8 +98,14 @@ mod tests {
 
     #[test]
     fn accessors_split_codes_and_pad() {
-        let priorities =
-            Priorities { scores: vec![0.5, 1.5, 1.0], measure: Measure::SelfInformation, codebook_size: 2 };
+        let priorities = Priorities {
+            scores: vec![0.5, 1.5, 1.0],
+            method: Method::Static,
+            measure: Measure::SelfInformation,
+            codebook_size: 2,
+            vq_run: None,
+            counts: None,
+        };
         assert!(priorities.validate().is_ok());
         assert_eq!(priorities.pad_id(), 2);
         assert_eq!(priorities.code_scores(), &[0.5, 1.5]);
@@ -76,13 +114,41 @@ mod tests {
 
     #[test]
     fn validate_rejects_bad_tables() {
-        let table =
-            |scores: Vec<f32>, codebook_size| Priorities { scores, measure: Measure::EntropyTerm, codebook_size };
+        let table = |scores: Vec<f32>, codebook_size| Priorities {
+            scores,
+            method: Method::Static,
+            measure: Measure::EntropyTerm,
+            codebook_size,
+            vq_run: None,
+            counts: None,
+        };
         assert!(matches!(table(vec![1.0], 0).validate(), Err(Error::EmptyCodebook)));
         assert!(matches!(table(vec![1.0, 1.0], 2).validate(), Err(Error::ScoreCount { expected: 3, found: 2 })));
         assert!(matches!(
             table(vec![1.0, f32::INFINITY, 1.0], 2).validate(),
             Err(Error::NonFiniteScore { index: 1, .. })
         ));
+        assert!(matches!(table(vec![1.0, -0.5, 1.0], 2).validate(), Err(Error::NonFiniteScore { index: 1, .. })));
+        let counted = Priorities { counts: Some(vec![4]), ..table(vec![1.0, 1.0, 1.0], 2) };
+        assert!(matches!(counted.validate(), Err(Error::CountLength { expected: 2, found: 1 })));
+    }
+
+    #[test]
+    fn the_file_names_method_measure_and_vq_run() {
+        let priorities = Priorities {
+            scores: vec![0.5, 1.5, 1.0],
+            method: Method::Dynamic,
+            measure: Measure::MeanMaskingStep,
+            codebook_size: 2,
+            vq_run: None,
+            counts: None,
+        }
+        .with_vq_run("runs/vq");
+        let json: serde_json::Value = serde_json::to_value(&priorities).expect("serialisable");
+        assert_eq!(json["method"], "dynamic");
+        assert_eq!(json["measure"], "mean_masking_step");
+        assert_eq!(json["vq_run"], "runs/vq");
+        assert_eq!(json["codebook_size"], 2);
+        assert_eq!(serde_json::from_value::<Priorities>(json).expect("deserialisable"), priorities);
     }
 }

@@ -20,7 +20,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Priorities};
 
-/// How the informativeness of a code is measured from its frequency `p`.
+/// What a priority score measures: the informativeness of a code from its frequency `p` (the static assessment),
+/// or how late the dynamic agent masks it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 #[non_exhaustive]
@@ -30,16 +31,40 @@ pub enum Measure {
     SelfInformation,
     /// Eq. 12's entropy term `−p ln p`: a code's contribution to the entropy of the token distribution.
     EntropyTerm,
+    /// The dynamic assessment's normalised mean masking step (see [`crate::dynamic`]): codes the agent masks late
+    /// are important.
+    MeanMaskingStep,
 }
 
 impl Measure {
-    /// The raw (unnormalised) score of a code of frequency `p ∈ (0, 1]`.
-    pub fn raw_score(self, p: f64) -> f64 {
+    /// The raw (unnormalised) score of a code of frequency `p ∈ (0, 1]`; `None` for a measure that is not a
+    /// function of the frequency ([`MeanMaskingStep`](Self::MeanMaskingStep)).
+    pub fn raw_score(self, p: f64) -> Option<f64> {
         match self {
-            Self::SelfInformation => -p.ln(),
-            Self::EntropyTerm => -p * p.ln(),
+            Self::SelfInformation => Some(-p.ln()),
+            Self::EntropyTerm => Some(-p * p.ln()),
+            Self::MeanMaskingStep => None,
         }
     }
+
+    /// The assessment a measure belongs to.
+    pub fn method(self) -> Method {
+        match self {
+            Self::SelfInformation | Self::EntropyTerm => Method::Static,
+            Self::MeanMaskingStep => Method::Dynamic,
+        }
+    }
+}
+
+/// How the priorities were assessed (paper §3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum Method {
+    /// From the code frequencies of the tokenised training set ([`static_priorities`]).
+    Static,
+    /// From the masking order a reinforcement-learning agent learns against the VQ decoder ([`crate::dynamic`]).
+    Dynamic,
 }
 
 /// How often each code and `[PAD]` occur in a set of token sequences.
@@ -116,14 +141,21 @@ impl CodeFrequencies {
 
 /// Static priorities of the codes of `frequencies` under `measure`: raw scores normalised so that
 /// `Σ_k count_k F_k / Σ_k count_k = 1`, with `[PAD]` and unseen codes scored as the [module docs](self) say.
-pub fn static_priorities(frequencies: &CodeFrequencies, measure: Measure) -> Priorities {
+///
+/// # Errors
+///
+/// [`Error::NotStatic`] for a measure that is not a function of the frequency.
+pub fn static_priorities(frequencies: &CodeFrequencies, measure: Measure) -> Result<Priorities, Error> {
+    if measure.method() != Method::Static {
+        return Err(Error::NotStatic { measure });
+    }
     let codebook_size = frequencies.codebook_size();
     let raw: Vec<Option<f64>> = (0..codebook_size)
-        .map(|k| (frequencies.counts()[k] > 0).then(|| measure.raw_score(frequencies.probability(k))))
+        .map(|k| if frequencies.counts()[k] > 0 { measure.raw_score(frequencies.probability(k)) } else { None })
         .collect();
     let unseen = match measure {
         Measure::SelfInformation => raw.iter().flatten().copied().fold(0.0, f64::max),
-        Measure::EntropyTerm => 0.0,
+        _ => 0.0,
     };
     // Occurrence-weighted mean over code tokens: Σ_k p(k)·raw_k (unseen codes have weight 0).
     let mean: f64 = raw.iter().enumerate().filter_map(|(k, r)| r.map(|r| frequencies.probability(k) * r)).sum();
@@ -133,11 +165,18 @@ pub fn static_priorities(frequencies: &CodeFrequencies, measure: Measure) -> Pri
         vec![1.0; codebook_size]
     };
     scores.push(PAD_SCORE);
-    Priorities { scores, measure, codebook_size }
+    Ok(Priorities {
+        scores,
+        method: Method::Static,
+        measure,
+        codebook_size,
+        vq_run: None,
+        counts: Some(frequencies.counts().to_vec()),
+    })
 }
 
 /// The fixed score of `[PAD]`: the base schedule.
-const PAD_SCORE: f32 = 1.0;
+pub(crate) const PAD_SCORE: f32 = 1.0;
 
 #[cfg(test)]
 mod tests {
@@ -181,9 +220,10 @@ mod tests {
     #[test]
     fn self_information_matches_hand_computed_scores() {
         // −ln p = (0.5108, 1.2040, 2.3026), mean Σ p·(−ln p) = H = 0.897946; the unseen code takes the largest.
-        let priorities = static_priorities(&frequencies(), Measure::SelfInformation);
+        let priorities = static_priorities(&frequencies(), Measure::SelfInformation).expect("static");
         assert_eq!(priorities.measure, Measure::SelfInformation);
         assert_eq!(priorities.codebook_size, K);
+        assert_eq!(priorities.counts.as_deref(), Some(&[6, 3, 1, 0][..]));
         let rarest = 2.564_280_923_951_503_4;
         assert_scores(&priorities.scores, &[0.568_882_516_643_716_1, 1.340_807_992_062_067, rarest, rarest, 1.0]);
     }
@@ -191,7 +231,7 @@ mod tests {
     #[test]
     fn entropy_term_matches_hand_computed_scores() {
         // −p ln p = (0.30649, 0.36119, 0.23026), mean Σ p·(−p ln p) = 0.315281; the unseen code takes the limit 0.
-        let priorities = static_priorities(&frequencies(), Measure::EntropyTerm);
+        let priorities = static_priorities(&frequencies(), Measure::EntropyTerm).expect("static");
         assert_eq!(priorities.measure, Measure::EntropyTerm);
         assert_scores(
             &priorities.scores,
@@ -203,7 +243,7 @@ mod tests {
     fn occurrence_weighted_mean_is_one_with_and_without_pad() {
         let frequencies = frequencies();
         for measure in [Measure::SelfInformation, Measure::EntropyTerm] {
-            let priorities = static_priorities(&frequencies, measure);
+            let priorities = static_priorities(&frequencies, measure).expect("static");
             let codes_only = weighted_mean(&priorities, frequencies.counts(), 0);
             let with_pad = weighted_mean(&priorities, frequencies.counts(), frequencies.pad_count());
             assert!((codes_only - 1.0).abs() < 1e-6, "{measure:?}: {codes_only}");
@@ -213,11 +253,12 @@ mod tests {
 
     #[test]
     fn pad_is_fixed_at_one_and_does_not_change_code_scores() {
-        let with_pad = static_priorities(&frequencies(), Measure::SelfInformation);
+        let with_pad = static_priorities(&frequencies(), Measure::SelfInformation).expect("static");
         let stripped: Vec<Vec<usize>> =
             sequences().into_iter().map(|s| s.into_iter().filter(|&id| id != PAD).collect()).collect();
         let without_pad =
-            static_priorities(&CodeFrequencies::from_sequences(stripped, K).expect("valid"), Measure::SelfInformation);
+            static_priorities(&CodeFrequencies::from_sequences(stripped, K).expect("valid"), Measure::SelfInformation)
+                .expect("static");
         assert_eq!(with_pad.pad_score(), Some(1.0));
         assert_eq!(with_pad, without_pad);
     }
@@ -227,7 +268,8 @@ mod tests {
         let sequences = [vec![0, 1, 2], vec![2, 1, 0]];
         for measure in [Measure::SelfInformation, Measure::EntropyTerm] {
             let priorities =
-                static_priorities(&CodeFrequencies::from_sequences(sequences.iter(), 3).expect("ok"), measure);
+                static_priorities(&CodeFrequencies::from_sequences(sequences.iter(), 3).expect("ok"), measure)
+                    .expect("static");
             assert_scores(&priorities.scores, &[1.0, 1.0, 1.0, 1.0]);
         }
     }
@@ -236,7 +278,7 @@ mod tests {
     fn a_single_used_code_gives_the_base_schedule() {
         let frequencies = CodeFrequencies::from_sequences([[1usize, 1, 1, 3]], 3).expect("valid");
         for measure in [Measure::SelfInformation, Measure::EntropyTerm] {
-            assert_eq!(static_priorities(&frequencies, measure).scores, vec![1.0; 4], "{measure:?}");
+            assert_eq!(static_priorities(&frequencies, measure).expect("static").scores, vec![1.0; 4], "{measure:?}");
         }
     }
 
@@ -250,13 +292,18 @@ mod tests {
         ));
         assert!(matches!(CodeFrequencies::from_sequences([[PAD, PAD]], K), Err(Error::NoCodeTokens { pad_tokens: 2 })));
         assert!(matches!(CodeFrequencies::from_sequences([[0usize]], 0), Err(Error::EmptyCodebook)));
+        assert!(matches!(
+            static_priorities(&frequencies(), Measure::MeanMaskingStep),
+            Err(Error::NotStatic { measure: Measure::MeanMaskingStep })
+        ));
     }
 
     #[test]
     fn priorities_round_trip_through_json_with_snake_case_measures() {
-        let priorities = static_priorities(&frequencies(), Measure::EntropyTerm);
+        let priorities = static_priorities(&frequencies(), Measure::EntropyTerm).expect("static");
         let json = serde_json::to_string(&priorities).expect("serialisable");
         assert!(json.contains("\"measure\":\"entropy_term\""), "{json}");
+        assert!(json.contains("\"method\":\"static\""), "{json}");
         assert_eq!(serde_json::from_str::<Priorities>(&json).expect("deserialisable"), priorities);
         let measure = serde_json::to_string(&Measure::default()).expect("serialisable");
         assert_eq!(measure, "\"self_information\"");
