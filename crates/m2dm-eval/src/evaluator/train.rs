@@ -1,0 +1,472 @@
+//! Contrastive training of the evaluator, as Guo et al.'s `TextMotionMatchTrainer`
+//! (`networks/trainers.py`, `train_tex_mot_match.py`), on any dataset in the HumanML3D layout.
+//!
+//! - Batches as `Text2MotionDataset`: one random caption per item, the motion cut to a multiple of 4 frames at
+//!   a random offset and zero-padded ([`Batcher`]); the dataset's Mean/Std normalise the motions and are saved
+//!   with the evaluator.
+//! - Loss: `ContrastiveLoss(margin)` on Euclidean distances: positives (text i, motion i) pull together,
+//!   `d²`; negatives (text i, motion i + s mod B, one random shift `s` in `1..B` per step) push apart,
+//!   `max(0, margin − d)²`. Guo et al. draw `s` in `0..B−1`, where `s = 0` makes the negatives positives;
+//!   we leave 0 out. Adam, learning rate 1e-4 (Guo et al.) at the published sizes.
+//! - Simplification: Guo et al. pretrain the movement encoder as an autoencoder (`train_decomp_v3.py`)
+//!   and keep it fixed; here it trains jointly with the two BiGRUs from the contrastive loss alone.
+//! - Word vectors: learned (a table over the training captions' words) or GloVe's (`our_vab_*` files), frozen.
+//! - Validation: R-Precision and MM-Dist ([`matching_scores`]) on batches of 32 of the `val` split (one smaller
+//!   batch for a split of fewer than 32 items).
+//! - Run directory ([`m2dm_core::run`]): `config.json` first, `words.json`, `Mean.npy`/`Std.npy`, `log.jsonl`,
+//!   atomic checkpoints (model, optimiser, step); `model.mpk` at the end. A resumed run gives the same model
+//!   as an uninterrupted one: the batch, the shift and the dropout seed of step `s` depend on the seed and `s` only.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::{AutodiffModule, Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::{Tensor, TensorData};
+use m2dm_core::DatasetKind;
+use m2dm_core::dataset::{Batch, Batcher, MotionDataset};
+use m2dm_core::normalize::MeanStd;
+use m2dm_core::run::{CheckpointState, Progress, RunDir, record_from_bytes, record_to_bytes};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::networks::{EvaluatorConfig, EvaluatorNets};
+use super::words::{TextBatch, WordVocabulary};
+use super::{Evaluator, EvaluatorError, EvaluatorSource};
+use crate::{Embeddings, MatchingScores, R_PRECISION_BATCH, matching_scores};
+
+/// The final model of a run.
+pub const MODEL_FILE: &str = "model.mpk";
+/// The word list of a run.
+pub const WORDS_FILE: &str = "words.json";
+const CKPT_MODEL: &str = "model.mpk";
+const CKPT_OPTIM: &str = "optim.mpk";
+
+/// Where the word vectors come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WordVectors {
+    /// A table learned with the encoders, over the words of the training captions seen `min_count` times.
+    Learned {
+        /// Words seen fewer times map to `unk`.
+        min_count: usize,
+    },
+    /// GloVe vectors from `our_vab_data.npy` and `our_vab_idx.pkl` in `dir`, kept fixed.
+    Glove {
+        /// The directory of the files.
+        dir: PathBuf,
+    },
+}
+
+/// How to train an evaluator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluatorTrainConfig {
+    /// Network sizes.
+    pub model: EvaluatorConfig,
+    /// The dataset convention.
+    pub dataset: DatasetKind,
+    /// Word vectors.
+    pub word_vectors: WordVectors,
+    /// Items per batch (Guo et al.: 32).
+    pub batch_size: usize,
+    /// Optimisation steps.
+    pub steps: u64,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Margin of the negative pairs' loss (Guo et al.'s `negative_margin`, 10).
+    pub negative_margin: f64,
+    /// Seed of the batches, shifts, initialisation and dropout.
+    pub seed: u64,
+    /// Log every this many steps.
+    pub log_every: u64,
+    /// Validate every this many steps (and at the end).
+    pub val_every: u64,
+    /// Validation batches of 32 (0: all).
+    pub val_batches: usize,
+    /// Checkpoint every this many steps (and at the end).
+    pub checkpoint_every: u64,
+}
+
+impl EvaluatorTrainConfig {
+    /// Guo et al.'s evaluator at the published sizes (learned word vectors unless set to GloVe).
+    pub fn paper(kind: DatasetKind) -> Self {
+        let model = match kind {
+            DatasetKind::Kit => EvaluatorConfig::kit(),
+            _ => EvaluatorConfig::humanml3d(),
+        };
+        EvaluatorTrainConfig {
+            model,
+            dataset: kind,
+            word_vectors: WordVectors::Learned { min_count: 1 },
+            batch_size: 32,
+            steps: 100_000,
+            lr: 1e-4,
+            negative_margin: 10.0,
+            seed: 0,
+            log_every: 10,
+            val_every: 2_000,
+            val_batches: 0,
+            checkpoint_every: 2_000,
+        }
+    }
+
+    /// A small evaluator that trains on a CPU in minutes ([`EvaluatorConfig::small`]).
+    pub fn small(kind: DatasetKind) -> Self {
+        EvaluatorTrainConfig {
+            model: EvaluatorConfig::small(kind.layout().dim()),
+            steps: 3_000,
+            lr: 1e-3,
+            val_every: 500,
+            val_batches: 8,
+            checkpoint_every: 500,
+            ..Self::paper(kind)
+        }
+    }
+
+    /// Checks the configuration.
+    ///
+    /// # Errors
+    /// [`EvaluatorError::InvalidConfig`] naming the field.
+    pub fn validate(&self) -> Result<(), EvaluatorError> {
+        self.model.validate()?;
+        let bad = |field: &'static str, reason: String| Err(EvaluatorError::InvalidConfig { field, reason });
+        if self.model.dim_pose != self.dataset.layout().dim() {
+            return bad(
+                "model.dim_pose",
+                format!(
+                    "= {}, but {} features have {}",
+                    self.model.dim_pose,
+                    self.dataset.name(),
+                    self.dataset.layout().dim()
+                ),
+            );
+        }
+        if self.batch_size < 2 {
+            return bad("batch_size", format!("= {}; negatives need at least 2 items", self.batch_size));
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", format!("= {} must be positive", self.lr));
+        }
+        if !(self.negative_margin > 0.0 && self.negative_margin.is_finite()) {
+            return bad("negative_margin", format!("= {} must be positive", self.negative_margin));
+        }
+        for (field, v) in
+            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)]
+        {
+            if v == 0 {
+                return bad(field, "must be positive".into());
+            }
+        }
+        if let WordVectors::Learned { min_count: 0 } = self.word_vectors {
+            return bad("word_vectors.min_count", "must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// Validation scores.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Validation {
+    /// R-Precision top-1/2/3 in batches of 32.
+    pub r_precision: [f64; 3],
+    /// MM-Dist.
+    pub mm_dist: f64,
+    /// Pairs scored.
+    pub pairs: usize,
+}
+
+#[derive(Serialize)]
+struct LogEntry {
+    step: u64,
+    kind: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loss: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loss_pos: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loss_neg: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    steps_per_second: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    validation: Option<Validation>,
+}
+
+/// What a training call did.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainSummary {
+    /// Steps done in total.
+    pub steps: u64,
+    /// Steps done by this call.
+    pub new_steps: u64,
+    /// The last validation.
+    pub validation: Validation,
+    /// Wall time of this call.
+    pub seconds: f64,
+}
+
+fn step_seed(seed: u64, step: u64) -> u64 {
+    // SplitMix64 of (seed, step).
+    let mut z = seed ^ 0xE7A1_0000_0000_0000 ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The motion of a batch as the movement encoder takes it: `[batch, frames, dim_pose − 4]`.
+fn batch_motion<B: Backend>(batch: &mut Batch, config: &EvaluatorConfig, device: &B::Device) -> Tensor<B, 3> {
+    let shape = batch.shape();
+    let x = Tensor::<B, 3>::from_data(TensorData::new(std::mem::take(&mut batch.features), shape), device);
+    // One unit of padding past the longest item gives the latents of the full padding (see
+    // `EvaluatorConfig::max_motion_length`) at a fraction of the cost.
+    let longest = batch.lengths.iter().copied().max().unwrap_or(0);
+    let frames = (longest + config.unit_length).min(shape[1]);
+    x.slice([0..shape[0], 0..frames, 0..config.movement_input()])
+}
+
+/// Text and motion embeddings of a batch.
+fn embed_batch<B: Backend>(
+    nets: &EvaluatorNets<B>,
+    vocabulary: &WordVocabulary,
+    config: &EvaluatorConfig,
+    batch: &mut Batch,
+    device: &B::Device,
+) -> (Tensor<B, 2>, Tensor<B, 2>) {
+    let captions: Vec<_> = batch.captions.iter().collect();
+    let text = TextBatch::new(vocabulary, &captions, config.max_text_len);
+    let t = nets.embed_text(&text, device);
+    let lengths = batch.lengths.clone();
+    let m = nets.embed_motion(batch_motion(batch, config, device), &lengths, config.unit_length);
+    (t, m)
+}
+
+/// Row-wise Euclidean distance as PyTorch's `F.pairwise_distance` (eps 1e-6 added to the difference).
+fn pairwise_distance<B: Backend>(a: Tensor<B, 2>, b: Tensor<B, 2>) -> Tensor<B, 1> {
+    (a - b).add_scalar(1e-6).powi_scalar(2).sum_dim(1).sqrt().squeeze_dim(1)
+}
+
+/// R-Precision and MM-Dist of `nets` on `data` (batches of 32 in a fixed order; `max_batches` 0: all). A split
+/// of fewer than 32 items is scored as one batch of all of them, which is not comparable with batches of 32.
+///
+/// # Errors
+/// When `data` is empty.
+pub fn validate<B: Backend>(
+    nets: &EvaluatorNets<B>,
+    vocabulary: &WordVocabulary,
+    config: &EvaluatorConfig,
+    data: &MotionDataset,
+    max_batches: usize,
+    seed: u64,
+    device: &B::Device,
+) -> Result<Validation, EvaluatorError> {
+    // Batches of 32, or one batch of all items for a split smaller than that (tiny test sets only).
+    let batch = R_PRECISION_BATCH.min(data.len()).max(1);
+    let batcher = Batcher::new(data, batch, seed)?.drop_last(true);
+    let total = batcher.batches_per_epoch();
+    let n = if max_batches == 0 { total } else { max_batches.min(total) };
+    let (mut texts, mut motions) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        let Some(mut batch) = batcher.batch_at_step(i as u64) else { break };
+        let (t, m) = embed_batch(nets, vocabulary, config, &mut batch, device);
+        texts.extend(t.into_data().iter::<f32>());
+        motions.extend(m.into_data().iter::<f32>());
+    }
+    let dim = config.dim_coemb_hidden;
+    let scores: MatchingScores =
+        matching_scores(&Embeddings::new(&texts, dim)?, &Embeddings::new(&motions, dim)?, batch)?;
+    Ok(Validation { r_precision: scores.r_precision, mm_dist: scores.mm_dist, pairs: scores.batches * batch })
+}
+
+/// The word vocabulary and, for GloVe, the fixed vectors.
+fn vocabulary_for(
+    config: &EvaluatorTrainConfig,
+    train_data: &MotionDataset,
+) -> Result<(WordVocabulary, Option<Vec<f32>>), EvaluatorError> {
+    match &config.word_vectors {
+        WordVectors::Learned { min_count } => {
+            let captions = train_data.items().iter().flat_map(|i| i.captions.iter());
+            Ok((WordVocabulary::from_captions(captions, *min_count), None))
+        }
+        WordVectors::Glove { dir } => {
+            let (vocabulary, vectors, width) =
+                super::import::read_glove(&dir.join("our_vab_data.npy"), &dir.join("our_vab_idx.pkl"))?;
+            if width != config.model.dim_word {
+                return Err(EvaluatorError::InvalidConfig {
+                    field: "model.dim_word",
+                    reason: format!(
+                        "= {}, but the GloVe vectors in {} have {width}",
+                        config.model.dim_word,
+                        dir.display()
+                    ),
+                });
+            }
+            Ok((vocabulary, Some(vectors)))
+        }
+    }
+}
+
+/// Train (or resume) an evaluator in `run`, created with `config` ([`RunDir::create`]). `stop_after` ends the
+/// call after that many steps in total, with a checkpoint (to test resumption).
+///
+/// # Errors
+/// Bad configuration, too little data (validation needs 32 items), file errors.
+pub fn train<B: AutodiffBackend>(
+    config: &EvaluatorTrainConfig,
+    run: &RunDir,
+    train_data: &MotionDataset,
+    val_data: &MotionDataset,
+    device: &B::Device,
+    progress: &mut dyn Progress,
+    stop_after: Option<u64>,
+) -> Result<TrainSummary, EvaluatorError> {
+    config.validate()?;
+    let started = Instant::now();
+    let words_path = run.path().join(WORDS_FILE);
+    let (vocabulary, glove) = vocabulary_for(config, train_data)?;
+    let vocabulary = if words_path.is_file() { WordVocabulary::load(&words_path)? } else { vocabulary };
+    vocabulary.save(&words_path)?;
+    train_data.stats().save(run.path())?;
+    B::seed(device, config.seed);
+    let mut nets: EvaluatorNets<B> = config.model.init(vocabulary.len(), device);
+    if let Some(vectors) = glove {
+        let table =
+            Tensor::<B, 2>::from_data(TensorData::new(vectors, [vocabulary.len(), config.model.dim_word]), device);
+        nets.word_vectors.weight = Param::from_tensor(table);
+    }
+    let frozen_words = matches!(config.word_vectors, WordVectors::Glove { .. });
+    let mut optim = AdamConfig::new().init::<B, EvaluatorNets<B>>();
+    let mut step = 0u64;
+    if let Some(ckpt) = run.load_checkpoint()? {
+        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
+        nets = nets.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
+        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
+        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
+        step = ckpt.state.step;
+        progress.note(&format!("resuming {} at step {step}", run.path().display()));
+    }
+    if frozen_words {
+        nets.word_vectors = nets.word_vectors.no_grad();
+    }
+    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
+    let batcher = Batcher::new(train_data, config.batch_size, config.seed)?.drop_last(true);
+    if batcher.batches_per_epoch() == 0 {
+        return Err(EvaluatorError::InvalidConfig {
+            field: "batch_size",
+            reason: format!("= {}, but the training split has {} items", config.batch_size, train_data.len()),
+        });
+    }
+    let save = |nets: &EvaluatorNets<B>, optim: &_, step: u64| -> Result<(), EvaluatorError> {
+        let files = [
+            (CKPT_MODEL, record_to_bytes::<B, _>(nets.clone().into_record())?),
+            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<EvaluatorNets<B>, B>::to_record(optim))?),
+        ];
+        Ok(run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files)?)
+    };
+    let first = step;
+    progress.start("train evaluator", step, config.steps);
+    let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
+    let mut last_val = None;
+    let margin = config.negative_margin;
+    while step < end {
+        B::seed(device, step_seed(config.seed, step));
+        let Some(mut batch) = batcher.batch_at_step(step) else { break };
+        let b = batch.len();
+        let shift = rand_chacha::ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 1, step)).random_range(1..b);
+        let (text, motion) = embed_batch(&nets, &vocabulary, &config.model, &mut batch, device);
+        let order: Vec<i64> = (0..b).map(|i| ((i + shift) % b) as i64).collect();
+        let order = Tensor::<B, 1, burn::tensor::Int>::from_data(TensorData::new(order, [b]), device);
+        let negatives = motion.clone().select(0, order);
+        let loss_pos = pairwise_distance(text.clone(), motion).powi_scalar(2).mean();
+        let loss_neg = pairwise_distance(text, negatives).neg().add_scalar(margin).clamp_min(0.0).powi_scalar(2).mean();
+        let loss = loss_pos.clone() + loss_neg.clone();
+        let log_now = (step + 1).is_multiple_of(config.log_every);
+        let logged = if log_now {
+            let v = |t: &Tensor<B, 1>| t.clone().into_data().iter::<f32>().next().map_or(f64::NAN, f64::from);
+            Some((v(&loss), v(&loss_pos), v(&loss_neg)))
+        } else {
+            None
+        };
+        let grads = GradientsParams::from_grads(loss.backward(), &nets);
+        nets = optim.step(config.lr, nets, grads);
+        step += 1;
+        window_steps += 1;
+        if let Some((loss, pos, neg)) = logged {
+            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
+            (window_start, window_steps) = (Instant::now(), 0);
+            run.log(&LogEntry {
+                step,
+                kind: "train",
+                loss: Some(loss),
+                loss_pos: Some(pos),
+                loss_neg: Some(neg),
+                steps_per_second: Some(rate),
+                validation: None,
+            })?;
+            progress.step(step, &format!("loss {loss:.3} (pos {pos:.3}, neg {neg:.3})"));
+        } else {
+            progress.step(step, "");
+        }
+        if step.is_multiple_of(config.val_every) || step == config.steps {
+            let v =
+                validate(&nets.valid(), &vocabulary, &config.model, val_data, config.val_batches, config.seed, device)?;
+            run.log(&LogEntry {
+                step,
+                kind: "val",
+                loss: None,
+                loss_pos: None,
+                loss_neg: None,
+                steps_per_second: None,
+                validation: Some(v),
+            })?;
+            progress.note(&format!(
+                "step {step}: val R-precision {:.3} {:.3} {:.3} (chance {:.3}), MM-Dist {:.3}",
+                v.r_precision[0],
+                v.r_precision[1],
+                v.r_precision[2],
+                1.0 / R_PRECISION_BATCH as f64,
+                v.mm_dist
+            ));
+            last_val = Some(v);
+        }
+        if step.is_multiple_of(config.checkpoint_every) || step == end {
+            save(&nets, &optim, step)?;
+        }
+    }
+    progress.finish();
+    let validation = match last_val {
+        Some(v) => v,
+        None => validate(&nets.valid(), &vocabulary, &config.model, val_data, config.val_batches, config.seed, device)?,
+    };
+    if step >= config.steps {
+        let bytes = record_to_bytes::<B::InnerBackend, _>(nets.valid().into_record())?;
+        m2dm_core::npy::write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+    }
+    Ok(TrainSummary { steps: step, new_steps: step - first, validation, seconds: started.elapsed().as_secs_f64() })
+}
+
+/// Load an evaluator trained by [`train`]: `RUN/model.mpk`, or its last checkpoint when unfinished.
+///
+/// # Errors
+/// When the directory is not an evaluator run or a file is missing or corrupt.
+pub fn load_trained<B: Backend>(dir: &Path, device: &B::Device) -> Result<Evaluator<B>, EvaluatorError> {
+    let run = RunDir::open(dir)?;
+    let config: EvaluatorTrainConfig = run.config()?;
+    config.validate()?;
+    let stats = MeanStd::load(dir, &config.dataset.layout())?;
+    let vocabulary = WordVocabulary::load(&dir.join(WORDS_FILE))?;
+    let final_model = dir.join(MODEL_FILE);
+    let (bytes, what) = if final_model.is_file() {
+        let bytes = std::fs::read(&final_model)
+            .map_err(|source| m2dm_core::Error::Read { path: final_model.clone(), source })?;
+        (bytes, final_model.display().to_string())
+    } else {
+        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
+            m2dm_core::Error::invalid(dir.display().to_string(), "holds neither model.mpk nor a checkpoint")
+        })?;
+        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
+    };
+    let nets = config.model.init::<B>(vocabulary.len(), device);
+    let nets = nets.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    Ok(Evaluator { config: config.model, nets, vocabulary, stats, source: EvaluatorSource::Trained(dir.to_path_buf()) })
+}
