@@ -14,6 +14,7 @@
 //! - [`run`]: training run directories, checkpoints, the JSONL log, warm-up, progress.
 //! - [`tokens`]: the token files that `m2dm tokenize` writes and the later stages read.
 //! - [`text`]: the text-encoder trait and the built-in word encoder with its vocabulary.
+//! - [`timing`]: summaries of repeated timings for the benchmarks.
 //!
 //! Nothing here picks a burn backend; tensor code is generic over `B: Backend`.
 
@@ -31,6 +32,7 @@ pub mod run;
 pub mod skeleton;
 pub mod synth;
 pub mod text;
+pub mod timing;
 pub mod tokens;
 
 pub use array::{F32Array, Features, Joints};

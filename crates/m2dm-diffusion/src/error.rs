@@ -63,4 +63,7 @@ pub enum Error {
     /// Training data that cannot be used (no items, no captions, ids out of range).
     #[error("{0}")]
     Data(String),
+    /// The backend failed to finish queued work (on [`Backend::sync`](burn::tensor::backend::Backend::sync)).
+    #[error("the backend failed to finish its work")]
+    Backend(#[from] burn::tensor::backend::ExecutionError),
 }

@@ -15,6 +15,7 @@
 //! This crate knows nothing of motion (it diffuses token ids) and does not depend on `m2dm-priority`: it takes
 //! priority scores as a plain slice.
 
+pub mod bench;
 pub mod data;
 pub mod denoiser;
 pub mod error;

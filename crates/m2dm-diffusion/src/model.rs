@@ -11,10 +11,18 @@ use burn::tensor::{Bool, Int, Tensor};
 use m2dm_core::text::{TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
 
 use crate::Error;
-use crate::denoiser::{Denoiser, DenoiserConfig};
+use crate::denoiser::{Denoiser, DenoiserConfig, DenoiserContext};
 
 /// What the sampler and the training loop need of a model: text features, and `log p(x0 | x_t, text)`.
+///
+/// The text's part of the model is split out ([`context`](Self::context)) so that the sampler prepares it once per
+/// call and reuses it at every reverse step ([`log_x0_with_context`](Self::log_x0_with_context));
+/// [`log_x0`](Self::log_x0) is the two in one, for training.
 pub trait Denoise<B: Backend> {
+    /// The text conditioning as the model reads it at every step (for [`TextToTokens`], the projected text tokens
+    /// and their padding mask, [`DenoiserContext`]).
+    type Context;
+
     /// Codebook size `K`.
     fn num_codes(&self) -> usize;
     /// Longest token sequence `N` the model takes.
@@ -25,6 +33,16 @@ pub trait Denoise<B: Backend> {
     ///
     /// What the text encoder reports (an empty caption, for one).
     fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error>;
+    /// The step-independent part of [`log_x0`](Self::log_x0) for a batch of text features: rows with `drop_text`
+    /// set get the unconditional model's conditioning (classifier-free guidance).
+    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> Self::Context;
+    /// `log p(x0 | x_t, text)` `[B, N, K + 1]` with the text's part done by [`context`](Self::context).
+    fn log_x0_with_context(
+        &self,
+        x_t: Tensor<B, 2, Int>,
+        t: Tensor<B, 1, Int>,
+        context: &Self::Context,
+    ) -> Tensor<B, 3>;
     /// `log p(x0 | x_t, text)` over the `K + 1` codes and `[PAD]`, `[B, N, K + 1]`, for token ids `x_t` `[B, N]`
     /// at steps `t` `[B]`. Rows with `drop_text` set ignore the text (the unconditional model of classifier-free
     /// guidance).
@@ -34,7 +52,9 @@ pub trait Denoise<B: Backend> {
         t: Tensor<B, 1, Int>,
         text: &TextFeatures<B>,
         drop_text: Tensor<B, 1, Bool>,
-    ) -> Tensor<B, 3>;
+    ) -> Tensor<B, 3> {
+        self.log_x0_with_context(x_t, t, &self.context(text, drop_text))
+    }
 }
 
 /// Architecture of a [`TextToTokens`] model.
@@ -91,6 +111,8 @@ pub struct TextToTokens<B: Backend> {
 }
 
 impl<B: Backend> Denoise<B> for TextToTokens<B> {
+    type Context = DenoiserContext<B>;
+
     fn num_codes(&self) -> usize {
         self.denoiser.num_codes()
     }
@@ -103,13 +125,49 @@ impl<B: Backend> Denoise<B> for TextToTokens<B> {
         Ok(self.text.encode(texts, device)?)
     }
 
-    fn log_x0(
+    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
+        self.denoiser.context(text, drop_text)
+    }
+
+    fn log_x0_with_context(
         &self,
         x_t: Tensor<B, 2, Int>,
         t: Tensor<B, 1, Int>,
-        text: &TextFeatures<B>,
-        drop_text: Tensor<B, 1, Bool>,
+        context: &DenoiserContext<B>,
     ) -> Tensor<B, 3> {
-        self.denoiser.forward(x_t, t, text, drop_text)
+        self.denoiser.forward_with_context(x_t, t, context)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::backend::NdArray;
+    use burn::tensor::TensorData;
+
+    use super::*;
+
+    type TestBackend = NdArray<f32>;
+
+    #[test]
+    fn one_context_serves_every_step() {
+        let device = Default::default();
+        let captions = ["a person walks forward", "someone jumps"];
+        let vocabulary = Vocabulary::build(captions, 1);
+        let text = WordEncoderConfig::new(vocabulary.len()).with_dim(16).with_layers(1).with_heads(2);
+        let denoiser = DenoiserConfig::tiny(5, 16).with_dim(16).with_heads(2).with_layers(1).with_max_tokens(6);
+        let model = TextToTokensConfig::new(text, denoiser).init::<TestBackend>(vocabulary, &device).unwrap();
+        let features = model.encode_text(&captions, &device).unwrap();
+        let drop = Tensor::<TestBackend, 1, Bool>::from_data(TensorData::new(vec![false, true], [2]), &device);
+        let context = model.context(&features, drop.clone());
+        let x_t = Tensor::<TestBackend, 2, Int>::from_data(
+            TensorData::new(vec![0i64, 6, 6, 2, 5, 6, 6, 6, 1, 4, 6, 3], [2, 6]),
+            &device,
+        );
+        for t in [100i64, 37, 1] {
+            let t = Tensor::<TestBackend, 1, Int>::from_data(TensorData::new(vec![t, t], [2]), &device);
+            let once = model.log_x0(x_t.clone(), t.clone(), &features, drop.clone()).into_data();
+            let reused = model.log_x0_with_context(x_t.clone(), t, &context).into_data();
+            assert_eq!(once, reused);
+        }
     }
 }

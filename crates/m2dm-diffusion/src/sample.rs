@@ -145,6 +145,8 @@ pub fn sample<B: Backend, M: Denoise<B>>(
     let guided = config.guidance != 1.0;
     let (text, drop) =
         if guided { doubled(text, batch, device) } else { (text, bool_tensor(&vec![false; batch], device)) };
+    // The text's part of the model, once for all steps.
+    let context = model.context(&text, drop);
 
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let prior = schedule.log_prior().expand([batch, n, num_codes + 2]);
@@ -156,17 +158,16 @@ pub fn sample<B: Backend, M: Denoise<B>>(
         let (t, s) = (pair[0], pair[1]);
         let t_tensor = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![t as i64; batch], [batch]), device);
         let log_x0 = if guided {
-            let out = model.log_x0(
+            let out = model.log_x0_with_context(
                 Tensor::cat(vec![x.clone(), x.clone()], 0),
                 Tensor::cat(vec![t_tensor.clone(), t_tensor], 0),
-                &text,
-                drop.clone(),
+                &context,
             );
             let cond = out.clone().narrow(0, 0, batch);
             let uncond = out.narrow(0, batch, batch);
             guided_log_probs(cond, uncond, config.guidance)
         } else {
-            model.log_x0(x.clone(), t_tensor, &text, drop.clone())
+            model.log_x0_with_context(x.clone(), t_tensor, &context)
         };
         let log_x0 = reshape_x0(log_x0, config.temperature, config.truncation);
         let log_x0 = log_softmax(log_x0 + constraints.bias.clone(), 2);
@@ -329,6 +330,9 @@ mod tests {
     }
 
     impl Denoise<TestBackend> for Oracle {
+        /// The rows' drop flags.
+        type Context = Tensor<TestBackend, 1, Bool>;
+
         fn num_codes(&self) -> usize {
             self.codes
         }
@@ -350,15 +354,21 @@ mod tests {
                 pooled: Tensor::zeros([b, 2], device),
             })
         }
-        fn log_x0(
+        fn context(
+            &self,
+            _text: &TextFeatures<TestBackend>,
+            drop_text: Tensor<TestBackend, 1, Bool>,
+        ) -> Tensor<TestBackend, 1, Bool> {
+            drop_text
+        }
+        fn log_x0_with_context(
             &self,
             x_t: Tensor<TestBackend, 2, Int>,
             _t: Tensor<TestBackend, 1, Int>,
-            _text: &TextFeatures<TestBackend>,
-            drop_text: Tensor<TestBackend, 1, Bool>,
+            drop_text: &Tensor<TestBackend, 1, Bool>,
         ) -> Tensor<TestBackend, 3> {
             let batch = x_t.dims()[0];
-            let drops: Vec<bool> = drop_text.into_data().iter::<bool>().collect();
+            let drops: Vec<bool> = drop_text.clone().into_data().iter::<bool>().collect();
             let rows: Vec<_> =
                 drops.iter().map(|&d| self.log_probs(if d { &self.uncond } else { &self.cond }, 1)).collect();
             assert_eq!(rows.len(), batch);

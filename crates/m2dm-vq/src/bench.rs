@@ -22,47 +22,7 @@ use serde::Serialize;
 use crate::train::{TrainedVq, VqTrainConfig, tokenize};
 use crate::{Error, VqVae, VqVaeConfig};
 
-/// Summary of repeated timings, in seconds per iteration.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Timing {
-    /// Timed iterations (warm-up iterations excluded).
-    pub iters: usize,
-    /// Median seconds per iteration (the mean of the middle two for an even count).
-    pub median_s: f64,
-    /// Mean seconds per iteration.
-    pub mean_s: f64,
-    /// Fastest iteration, seconds.
-    pub min_s: f64,
-    /// Slowest iteration, seconds.
-    pub max_s: f64,
-    /// Iterations per second at the median, `1 / median_s`.
-    pub per_second: f64,
-}
-
-impl Timing {
-    /// Summarises per-iteration times in seconds.
-    ///
-    /// # Errors
-    ///
-    /// [`Error::Empty`] for no times.
-    pub fn from_seconds(seconds: &[f64]) -> Result<Self, Error> {
-        if seconds.is_empty() {
-            return Err(Error::Empty("no timed iterations"));
-        }
-        let mut sorted = seconds.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        let n = sorted.len();
-        let median = if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
-        Ok(Self {
-            iters: n,
-            median_s: median,
-            mean_s: sorted.iter().sum::<f64>() / n as f64,
-            min_s: sorted[0],
-            max_s: sorted[n - 1],
-            per_second: 1.0 / median.max(f64::MIN_POSITIVE),
-        })
-    }
-}
+pub use m2dm_core::timing::Timing;
 
 /// What [`train_step`] measured.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -253,18 +213,6 @@ mod tests {
     use burn::backend::{Autodiff, NdArray};
 
     type TestBackend = NdArray<f32>;
-
-    #[test]
-    fn timing_summary_of_known_times() {
-        let t = Timing::from_seconds(&[0.4, 0.1, 0.3, 0.2]).expect("times");
-        assert_eq!(t.iters, 4);
-        assert!((t.median_s - 0.25).abs() < 1e-12);
-        assert!((t.mean_s - 0.25).abs() < 1e-12);
-        assert_eq!((t.min_s, t.max_s), (0.1, 0.4));
-        assert!((t.per_second - 4.0).abs() < 1e-9);
-        assert_eq!(Timing::from_seconds(&[2.0, 1.0, 9.0]).expect("times").median_s, 2.0);
-        assert!(matches!(Timing::from_seconds(&[]), Err(Error::Empty(_))));
-    }
 
     #[test]
     fn train_step_runs_the_requested_iterations() {
