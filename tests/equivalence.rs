@@ -262,4 +262,56 @@ mod wgpu_vs_ndarray {
             },
         );
     }
+
+    /// The masking policy of the dynamic priority assessment (m2dm-priority: 2 layers, width 64, K = 10) on 3
+    /// sequences of 8, 5 and 8 tokens with some positions masked (the second padded after 5): its distribution over
+    /// positions, as probabilities (0 at masked and padded positions).
+    /// Measured on lavapipe: max |diff| 6.0e-8 (probabilities up to 0.52); tolerance 1e-5.
+    #[test]
+    fn masking_policy_distribution() {
+        use m2dm_priority::dynamic::MaskingPolicyConfig;
+        let sequences: [&[usize]; 3] = [&[1, 5, 9, 2, 2, 7, 0, 3], &[4, 4, 8, 1, 6], &[0, 1, 2, 3, 4, 5, 6, 7]];
+        let masks: [&[bool]; 3] = [
+            &[false, true, false, false, true, false, false, false],
+            &[false, false, false, false, false],
+            &[true, true, true, false, true, true, false, true],
+        ];
+        assert_equivalent!("masking policy", Tolerance::abs(1e-5),
+            build: |device| MaskingPolicyConfig::new(10).with_max_tokens(8).init(device).expect("a valid config"),
+            run: |policy, device| {
+                let rows: Vec<(&[usize], &[bool])> = sequences.iter().copied().zip(masks.iter().copied()).collect();
+                let logits = policy.forward(policy.input(&rows, device).expect("valid rows"));
+                burn::tensor::activation::softmax(logits, 1)
+            },
+        );
+    }
+
+    /// Guo et al.'s evaluator (m2dm-eval, tiny sizes, 263-d features): text embeddings of 3 captions of different
+    /// lengths (BiGRU over word vectors + POS one-hot, lengths 22, 7 and 3) and motion embeddings of 3 motions of
+    /// 24, 16 and 8 frames (movement convolution + BiGRU over 6, 4 and 2 steps), `[6, 8]` together.
+    /// Measured on lavapipe: max |diff| 3.3e-7 (outputs O(0.1–1)); tolerance 1e-5 + 1e-4·|x|.
+    #[test]
+    fn evaluator_tiny_text_and_motion() {
+        use m2dm_core::dataset::Caption;
+        use m2dm_eval::evaluator::{EvaluatorConfig, TextBatch, WordVocabulary};
+        let vocab = WordVocabulary::new(["sos", "eos", "unk", "a", "man", "walk", "left"].map(String::from).to_vec())
+            .expect("a vocabulary with unk");
+        let long = format!("x#{}#0.0#0.0", ["a/DET", "man/NOUN", "walk/VERB", "left/ADV"].repeat(6).join(" "));
+        let captions: Vec<Caption> =
+            [long.as_str(), "x#a/DET man/NOUN walk/VERB left/ADV wave/VERB#0.0#0.0", "x#walk/VERB#0.0#0.0"]
+                .iter()
+                .map(|l| Caption::parse(l).expect("a caption"))
+                .collect();
+        let text = TextBatch::new(&vocab, &captions.iter().collect::<Vec<_>>(), 20);
+        let motion = eq::pseudo_random([3, 24, 259], 23);
+        let config = EvaluatorConfig::tiny(263);
+        assert_equivalent!("evaluator tiny", Tolerance::rel_abs(1e-4, 1e-5),
+            build: |device| config.init(vocab.len(), device),
+            run: |nets, device| {
+                let t = nets.embed_text(&text, device);
+                let m = nets.embed_motion(Tensor::from_data(motion.clone(), device), &[24, 16, 8], 4);
+                Tensor::cat(vec![t, m], 0)
+            },
+        );
+    }
 }

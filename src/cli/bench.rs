@@ -10,6 +10,10 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{MotionDataset, Split};
+use m2dm_core::timing::Timing;
+use m2dm_diffusion::bench::{ParamCount, bench_config, captions, sample_latency, untrained as untrained_diffusion};
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest};
+use m2dm_diffusion::train::DiffusionTrainConfig;
 use m2dm_vq::VqVaeConfig;
 use m2dm_vq::bench::{synthetic_dataset, tokenize_throughput, train_step, untrained};
 use m2dm_vq::train::load_run;
@@ -25,6 +29,10 @@ pub enum BenchCommand {
     /// and tokenising throughput (what `m2dm tokenize` runs) on a dataset or an in-memory
     /// synthetic set.
     Vq(BenchVqArgs),
+    /// The diffusion model: sampling latency (what `m2dm generate` runs) for a batch and a number of
+    /// reverse steps, and the training step (forward noise, text encoder and denoiser, VLB + aux loss,
+    /// backward, Adam update) on random token batches. Fresh weights: the speed does not depend on them.
+    Diffusion(BenchDiffusionArgs),
 }
 
 /// Model sizes to time.
@@ -76,11 +84,67 @@ pub struct BenchVqArgs {
     pub seed: u64,
 }
 
+/// Diffusion model sizes to time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DiffusionPreset {
+    /// The tiny model (denoiser width 64, 2 layers; word encoder width 64), 256 codes by default.
+    Tiny,
+    /// The paper's model (denoiser 12 layers, 8 heads, width 512; word encoder width 512), 8192 codes by
+    /// default.
+    #[value(alias = "humanml3d")]
+    Paper,
+}
+
+/// Arguments of `m2dm bench diffusion`.
+#[derive(Debug, Args)]
+pub struct BenchDiffusionArgs {
+    /// Model sizes.
+    #[arg(long, value_enum, default_value = "tiny")]
+    pub preset: DiffusionPreset,
+    /// Codebook size K [default: 256 for tiny, 8192 for paper].
+    #[arg(long)]
+    pub codes: Option<usize>,
+    /// Motions sampled per call.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Reverse diffusion steps S per call (1..=T, T = 100).
+    #[arg(long, default_value_t = 100)]
+    pub steps: usize,
+    /// Classifier-free guidance scale when sampling (1: none; otherwise two denoiser passes per step).
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f32,
+    /// Timed sampling calls, and timed training steps.
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    /// Untimed calls and steps first (the first also draws the lazy parameters).
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Sequences per training batch.
+    #[arg(long, default_value_t = 32)]
+    pub train_batch: usize,
+    /// Time sampling only.
+    #[arg(long)]
+    pub no_train: bool,
+    /// Time the training step only.
+    #[arg(long)]
+    pub no_sample: bool,
+    /// Seed of the weights, the batches and the sampler.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
 /// Run a `bench` command.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCommand::Vq(args) => bench_vq(args),
+        BenchCommand::Diffusion(args) => bench_diffusion(args),
     }
+}
+
+/// Resets the peak resident memory of this process to its current RSS (writing 5 to `/proc/self/clear_refs`,
+/// Linux only), so that the next [`peak_rss_mib`] is the peak of what runs after; `false` when that failed.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 /// Peak resident memory of this process so far, in MiB (`VmHWM` of `/proc/self/status`; Linux only).
@@ -193,4 +257,143 @@ fn bench_tokenize(
         obj.insert("peak_rss_mib".into(), peak_rss_mib().into());
     }
     Ok(value)
+}
+
+/// A timing as JSON, with its rate under the name `rate`.
+fn timing_json(t: &Timing, rate: &str) -> serde_json::Value {
+    json!({
+        "iters": t.iters,
+        "median_s": t.median_s,
+        "mean_s": t.mean_s,
+        "min_s": t.min_s,
+        "max_s": t.max_s,
+        rate: t.per_second,
+    })
+}
+
+fn bench_diffusion(args: BenchDiffusionArgs) -> anyhow::Result<ExitCode> {
+    if args.batch == 0 || args.train_batch == 0 || args.iters == 0 {
+        bail!("--batch, --train-batch and --iters must be at least 1");
+    }
+    if args.no_sample && args.no_train {
+        bail!("--no-sample and --no-train leave nothing to time");
+    }
+    let (mut config, preset, default_codes) = match args.preset {
+        DiffusionPreset::Tiny => (DiffusionTrainConfig::tiny(), "tiny", 256),
+        DiffusionPreset::Paper => (DiffusionTrainConfig::paper(), "paper", 8192),
+    };
+    config.seed = args.seed;
+    let codes = args.codes.unwrap_or(default_codes);
+    if codes == 0 {
+        bail!("--codes must be at least 1");
+    }
+    let diffusion_steps = config.schedule.steps;
+    if !(1..=diffusion_steps).contains(&args.steps) {
+        bail!("--steps {} is outside 1..={diffusion_steps} (the schedule's T)", args.steps);
+    }
+    if !(args.guidance.is_finite() && args.guidance >= 0.0) {
+        bail!("--guidance {} must be finite and at least 0", args.guidance);
+    }
+    let (config, vocabulary) = bench_config(config, codes).context("bad benchmark model")?;
+    let device = backend::device();
+    let max_tokens = config.model.denoiser.max_tokens;
+    let params = ParamCount::of(&config.model.init::<Backend>(vocabulary.clone(), &device)?);
+    eprintln!(
+        "the {preset} diffusion model on {}: {codes} codes, {max_tokens} tokens, T = {diffusion_steps}, {} parameters",
+        backend::NAME,
+        params.total
+    );
+    let mut peaks = vec![peak_rss_mib()];
+
+    let sample = if args.no_sample {
+        None
+    } else {
+        let peak_reset = reset_peak_rss();
+        let trained = untrained_diffusion::<Backend>(config.clone(), codes, &device)?;
+        let schedule = trained.log_schedule(&device);
+        let requests: Vec<SampleRequest> = captions(args.batch).into_iter().map(SampleRequest::new).collect();
+        let sample_config = SampleConfig {
+            steps: Some(args.steps),
+            guidance: args.guidance,
+            seed: args.seed,
+            ..SampleConfig::default()
+        };
+        eprintln!(
+            "sampling {} motions with {} of {diffusion_steps} steps, guidance {}: {} warm-up + {} timed calls",
+            args.batch, args.steps, args.guidance, args.warmup, args.iters
+        );
+        let bench =
+            sample_latency(&trained.model, &schedule, &requests, &sample_config, args.warmup, args.iters, &device)
+                .context("sampling benchmark failed")?;
+        let peak = peak_rss_mib();
+        peaks.push(peak);
+        eprintln!(
+            "sample: median {:.4} s per call, {:.4} s per motion ({:.2} motions/s)",
+            bench.per_call.median_s, bench.per_motion.median_s, bench.per_motion.per_second
+        );
+        Some(json!({
+            "batch": bench.batch,
+            "steps": bench.steps,
+            "guidance": bench.guidance,
+            "warmup": bench.warmup,
+            "iters": bench.per_call.iters,
+            "per_call": timing_json(&bench.per_call, "calls_per_s"),
+            "per_motion": timing_json(&bench.per_motion, "motions_per_s"),
+            "mean_tokens": bench.mean_tokens,
+            "peak_rss_mib": peak,
+            "peak_rss_of_this_part_only": peak_reset,
+        }))
+    };
+
+    let train = if args.no_train {
+        None
+    } else {
+        let peak_reset = reset_peak_rss();
+        eprintln!(
+            "timing the training step at batch {} × {max_tokens} tokens: {} warm-up + {} timed steps",
+            args.train_batch, args.warmup, args.iters
+        );
+        let bench = m2dm_diffusion::bench::train_step::<TrainBackend>(
+            &config,
+            &vocabulary,
+            args.train_batch,
+            args.warmup,
+            args.iters,
+            &device,
+        )
+        .context("training-step benchmark failed")?;
+        let peak = peak_rss_mib();
+        peaks.push(peak);
+        eprintln!("train step: median {:.4} s, {:.3} steps/s", bench.step.median_s, bench.step.per_second);
+        Some(json!({
+            "batch": bench.batch,
+            "tokens": bench.tokens,
+            "warmup": bench.warmup,
+            "iters": bench.step.iters,
+            "median_s": bench.step.median_s,
+            "mean_s": bench.step.mean_s,
+            "min_s": bench.step.min_s,
+            "max_s": bench.step.max_s,
+            "steps_per_s": bench.step.per_second,
+            "last_loss": bench.last_loss,
+            "peak_rss_mib": peak,
+            "peak_rss_of_this_part_only": peak_reset,
+        }))
+    };
+    let peak = peaks.into_iter().flatten().fold(None, |acc: Option<f64>, p| Some(acc.map_or(p, |a| a.max(p))));
+    let report = json!({
+        "bench": "diffusion",
+        "backend": backend::NAME,
+        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "preset": preset,
+        "codes": codes,
+        "max_tokens": max_tokens,
+        "diffusion_steps": diffusion_steps,
+        "params": params,
+        "sample": sample,
+        "train_step": train,
+        "peak_rss_mib": peak,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
 }

@@ -7,12 +7,15 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod data;
+pub mod eval;
 pub mod generate;
 pub mod metrics;
 pub mod motion;
+pub mod priority;
 pub mod tokenize;
 pub mod train;
 pub mod train_diffusion;
+pub mod train_evaluator;
 pub mod vq;
 
 /// m2dm: text to human motion with priority-centric discrete diffusion (M2DM, ICCV 2023).
@@ -43,11 +46,18 @@ pub enum Command {
     /// Using a trained VQ-VAE: reconstruct a motion through its tokens, codebook usage.
     #[command(subcommand)]
     Vq(vq::VqCommand),
-    /// Benchmarks on this machine, JSON on stdout: the VQ-VAE training step and tokenising.
+    /// Benchmarks on this machine, JSON on stdout: the VQ-VAE training step and tokenising, diffusion sampling
+    /// and training.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
     /// Generate motion from text with a trained diffusion model: features, joints, tokens, BVH and GIF.
     Generate(generate::GenerateArgs),
+    /// The evaluation protocol (paper §4.1): real, VQ-reconstructed and generated test motions through the
+    /// evaluator, replicated, with 95% intervals (JSON on stdout, a markdown table on stderr).
+    Eval(eval::EvalArgs),
+    /// Per-code priorities (paper §3.3): static from token frequencies, dynamic from a masking agent; plots.
+    #[command(subcommand)]
+    Priority(priority::PriorityCommand),
 }
 
 /// Run a parsed command line. `Ok(code)` is the process exit code (a check that found problems
@@ -62,5 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Vq(cmd) => vq::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Generate(args) => generate::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Priority(cmd) => priority::run(cmd),
     }
 }

@@ -20,6 +20,8 @@ pub enum TrainCommand {
     Vq(TrainVqArgs),
     /// Train the text-conditioned discrete diffusion model (paper §3.2) on the tokens of a VQ-VAE run.
     Diffusion(crate::cli::train_diffusion::TrainDiffusionArgs),
+    /// Train Guo et al.'s text–motion evaluator (the embeddings of `m2dm eval`) contrastively on a dataset.
+    Evaluator(crate::cli::train_evaluator::TrainEvaluatorArgs),
 }
 
 /// Model and optimiser presets.
@@ -69,6 +71,7 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         TrainCommand::Vq(args) => train_vq(args),
         TrainCommand::Diffusion(args) => crate::cli::train_diffusion::run(args),
+        TrainCommand::Evaluator(args) => crate::cli::train_evaluator::run(args),
     }
 }
 

@@ -90,7 +90,7 @@ fn read_priorities(path: &Path, codebook_size: usize) -> anyhow::Result<Vec<f32>
 }
 
 /// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
-fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
+pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
     let path = token_path(vq_run, split.name());
     if !path.is_file() {
         let device = backend::device();

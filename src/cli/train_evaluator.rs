@@ -1,0 +1,142 @@
+//! `m2dm train evaluator`: Guo et al.'s text–motion evaluator, trained contrastively on a dataset directory
+//! (m2dm-eval's `evaluator::train`). Its embeddings score `m2dm eval`; numbers comparable with the literature
+//! need the published weights instead (`--evaluator` pointed at their directory).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use m2dm_core::DatasetKind;
+use m2dm_core::dataset::Split;
+use m2dm_core::run::RunDir;
+use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
+
+use crate::backend::{self, TrainBackend};
+use crate::cli::train::load_split;
+use crate::progress::Bar;
+
+/// Evaluator sizes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum EvaluatorPreset {
+    /// Width 128 everywhere: trains on a CPU in minutes (the synthetic data).
+    Small,
+    /// Guo et al.'s published sizes (512-d embeddings, 1024-wide motion GRU); for a GPU.
+    Paper,
+}
+
+/// Arguments of `m2dm train evaluator`.
+#[derive(Debug, Args)]
+pub struct TrainEvaluatorArgs {
+    /// Dataset directory in the HumanML3D layout (train and val splits are used).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Evaluator directory: config.json, words.json, Mean.npy/Std.npy, log.jsonl, checkpoints, model.mpk.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A JSON training config (print a complete one with --print-config).
+    #[arg(long, conflicts_with = "resume")]
+    pub config: Option<PathBuf>,
+    /// Preset used when no --config is given.
+    #[arg(long, value_enum, default_value = "small", conflicts_with = "resume")]
+    pub preset: EvaluatorPreset,
+    /// Dataset convention (with --preset).
+    #[arg(long, default_value = "humanml3d", conflicts_with = "resume")]
+    pub kind: DatasetKind,
+    /// GloVe directory (our_vab_data.npy, our_vab_idx.pkl): fixed word vectors instead of learned ones;
+    /// sets the word width to theirs.
+    #[arg(long, conflicts_with = "resume")]
+    pub glove: Option<PathBuf>,
+    /// Override the number of optimisation steps.
+    #[arg(long, conflicts_with = "resume")]
+    pub steps: Option<u64>,
+    /// Override the seed.
+    #[arg(long, conflicts_with = "resume")]
+    pub seed: Option<u64>,
+    /// Continue the run in --out from its last checkpoint, with its saved config.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the config this command would use, as JSON, and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+fn config(args: &TrainEvaluatorArgs) -> anyhow::Result<EvaluatorTrainConfig> {
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a valid evaluator training config", path.display()))?
+        }
+        None => match args.preset {
+            EvaluatorPreset::Small => EvaluatorTrainConfig::small(args.kind),
+            EvaluatorPreset::Paper => EvaluatorTrainConfig::paper(args.kind),
+        },
+    };
+    if let Some(dir) = &args.glove {
+        let (_, _, width) =
+            m2dm_eval::evaluator::import::read_glove(&dir.join("our_vab_data.npy"), &dir.join("our_vab_idx.pkl"))
+                .context("cannot read the GloVe files")?;
+        config.model.dim_word = width;
+        config.word_vectors = WordVectors::Glove { dir: dir.clone() };
+    }
+    if let Some(steps) = args.steps {
+        config.steps = steps;
+    }
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    config.validate().context("invalid evaluator training config")?;
+    Ok(config)
+}
+
+/// Run `m2dm train evaluator`.
+pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
+    let (config, run) = if args.resume {
+        let run = RunDir::resume(&args.out)?;
+        let config: EvaluatorTrainConfig = run.config()?;
+        (config, run)
+    } else {
+        let config = config(&args)?;
+        if args.print_config {
+            println!("{}", serde_json::to_string_pretty(&config)?);
+            return Ok(ExitCode::SUCCESS);
+        }
+        let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
+        (config, run)
+    };
+    let train_data = load_split(&args.data, config.dataset, Split::Train)?;
+    let val_data = load_split(&args.data, config.dataset, Split::Val)?;
+    eprintln!(
+        "training the evaluator on {} items ({} validation) with the {} backend; run: {}",
+        train_data.len(),
+        val_data.len(),
+        backend::NAME,
+        args.out.display()
+    );
+    let device = backend::device();
+    let summary = train::<TrainBackend>(&config, &run, &train_data, &val_data, &device, &mut Bar::new(), None)?;
+    let v = summary.validation;
+    eprintln!(
+        "done: {} steps ({} new) in {:.0} s; validation R-precision {:.3} / {:.3} / {:.3} (chance 1/32 = 0.031), \
+         MM-Dist {:.3} on {} pairs",
+        summary.steps,
+        summary.new_steps,
+        summary.seconds,
+        v.r_precision[0],
+        v.r_precision[1],
+        v.r_precision[2],
+        v.mm_dist,
+        v.pairs
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "steps": summary.steps,
+            "new_steps": summary.new_steps,
+            "seconds": summary.seconds,
+            "validation": v,
+        })
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,159 @@
+//! `m2dm train evaluator` and `m2dm eval` end to end on a few synthetic clips with micro models (the numbers are
+//! meaningless; the plumbing, the report's structure and the errors are what is tested).
+
+#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::cli::{m2dm, s, stderr, stdout};
+use serde_json::Value;
+
+/// `--print-config` of `args`, with `edit` applied, written to `path`.
+fn edited_config(args: &[&str], path: &Path, edit: impl FnOnce(&mut Value)) {
+    let o = m2dm(args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut c: Value = serde_json::from_slice(&o.stdout).unwrap();
+    edit(&mut c);
+    std::fs::write(path, serde_json::to_string_pretty(&c).unwrap()).unwrap();
+}
+
+fn ok(args: &[&str]) -> std::process::Output {
+    let o = m2dm(args);
+    assert!(o.status.success(), "m2dm {args:?}: {}", stderr(&o));
+    o
+}
+
+/// Synthetic data, a micro VQ-VAE, a micro diffusion run and a micro evaluator.
+fn setup(tmp: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let data = tmp.join("synth");
+    ok(&["data", "synth", "--out", s(&data), "--clips", "240"]);
+    let vq = tmp.join("vq");
+    let vq_config = tmp.join("vq.json");
+    edited_config(&["train", "vq", "--data", "x", "--out", "x", "--print-config"], &vq_config, |c| {
+        for (k, v) in [("width", 16), ("encoder_layers", 1), ("decoder_layers", 1), ("ff_dim", 32)] {
+            c["model"][k] = v.into();
+        }
+        for (k, v) in [("codebook_size", 16), ("code_dim", 8)] {
+            c["model"][k] = v.into();
+        }
+        for (k, v) in [("window", 16), ("batch_size", 4), ("steps", 2), ("warmup_steps", 1), ("val_every", 2)] {
+            c[k] = v.into();
+        }
+        c["val_batches"] = 1.into();
+        c["checkpoint_every"] = 2.into();
+    });
+    ok(&["train", "vq", "--data", s(&data), "--out", s(&vq), "--config", s(&vq_config)]);
+    let diffusion = tmp.join("diffusion");
+    let d_config = tmp.join("diffusion.json");
+    std::fs::write(
+        &d_config,
+        r#"{"batch_size": 4, "steps": 2, "warmup_steps": 1, "log_every": 1, "val_every": 2, "val_batches": 1,
+            "checkpoint_every": 2}"#,
+    )
+    .unwrap();
+    ok(&["train", "diffusion", "--vq", s(&vq), "--data", s(&data), "--out", s(&diffusion), "--config", s(&d_config)]);
+    let evaluator = tmp.join("evaluator");
+    let e_config = tmp.join("evaluator.json");
+    edited_config(&["train", "evaluator", "--data", "x", "--out", "x", "--print-config"], &e_config, |c| {
+        for k in [
+            "dim_word",
+            "dim_text_hidden",
+            "dim_coemb_hidden",
+            "dim_motion_hidden",
+            "dim_movement_enc_hidden",
+            "dim_movement_latent",
+        ] {
+            c["model"][k] = 8.into();
+        }
+        for (k, v) in [("batch_size", 8), ("steps", 3), ("log_every", 1), ("val_every", 3), ("val_batches", 1)] {
+            c[k] = v.into();
+        }
+        c["checkpoint_every"] = 2.into();
+    });
+    let o = ok(&["train", "evaluator", "--data", s(&data), "--out", s(&evaluator), "--config", s(&e_config)]);
+    let summary: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(summary["steps"], 3);
+    assert_eq!(summary["validation"]["r_precision"].as_array().unwrap().len(), 3);
+    for f in ["config.json", "words.json", "Mean.npy", "Std.npy", "log.jsonl", "model.mpk", "checkpoint/state.json"] {
+        assert!(evaluator.join(f).exists(), "{f} missing");
+    }
+    (data, diffusion, evaluator)
+}
+
+#[test]
+fn train_an_evaluator_and_run_the_protocol() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, diffusion, evaluator) = setup(tmp.path());
+
+    // A finished evaluator run is not overwritten; resuming it does no new step.
+    let o = m2dm(&["train", "evaluator", "--data", s(&data), "--out", s(&evaluator)]);
+    assert!(!o.status.success() && stderr(&o).contains("already holds a run"), "{}", stderr(&o));
+    let o = ok(&["train", "evaluator", "--data", s(&data), "--out", s(&evaluator), "--resume"]);
+    assert_eq!(serde_json::from_slice::<Value>(&o.stdout).unwrap()["new_steps"], 0);
+
+    let args = [
+        "eval",
+        "--model",
+        s(&diffusion),
+        "--evaluator",
+        s(&evaluator),
+        "--data",
+        s(&data),
+        "--replications",
+        "2",
+        "--max-items",
+        "32",
+        "--mm-texts",
+        "2",
+        "--mm-repeats",
+        "3",
+        "--mm-times",
+        "2",
+        "--steps",
+        "2",
+    ];
+    let o = ok(&args);
+    let report: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows: Vec<&str> = report["rows"].as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(rows, ["real", "reconstruction", "generated"]);
+    for row in report["rows"].as_array().unwrap() {
+        assert_eq!(row["replications"], 2);
+        assert_eq!(row["pairs"], 32.0);
+        let r1 = &row["r_precision"][0];
+        assert!((0.0..=1.0).contains(&r1["mean"].as_f64().unwrap()) && r1["conf"].as_f64().unwrap() >= 0.0, "{row}");
+        assert!(row["fid"]["mean"].as_f64().unwrap().is_finite());
+    }
+    assert!(report["rows"][0]["mmodality"].is_null());
+    assert!(report["rows"][2]["mmodality"]["mean"].as_f64().unwrap() >= 0.0);
+    let buckets: Vec<&str> =
+        report["buckets"].as_array().unwrap().iter().map(|b| b["bucket"].as_str().unwrap()).collect();
+    assert_eq!(buckets, ["short", "medium", "long"]);
+    let bucket_pairs: f64 =
+        report["buckets"].as_array().unwrap().iter().map(|b| b["rows"][0]["pairs"].as_f64().unwrap()).sum();
+    assert_eq!(bucket_pairs, 32.0, "every pair is in one bucket");
+    assert_eq!(report["settings"]["replications"], 2);
+    assert_eq!(report["settings"]["sampling_steps"], 2);
+    assert!(stderr(&o).contains("| real | 32 |"), "{}", stderr(&o));
+
+    // The same seed gives the same report (up to the time taken).
+    let again: Value = serde_json::from_str(&stdout(&ok(&args))).unwrap();
+    assert_eq!(again["rows"], report["rows"]);
+
+    // Only the real and reconstruction rows.
+    let mut short = args.to_vec();
+    short.push("--no-generated");
+    let report: Value = serde_json::from_str(&stdout(&ok(&short))).unwrap();
+    assert_eq!(report["rows"].as_array().unwrap().len(), 2);
+
+    // A directory that is no evaluator, and too few items for a batch, are clear errors.
+    let mut bad = args.to_vec();
+    bad[4] = s(&data);
+    let o = m2dm(&bad);
+    assert!(!o.status.success() && stderr(&o).contains("cannot load the evaluator"), "{}", stderr(&o));
+    let mut few = args.to_vec();
+    few[10] = "16";
+    let o = m2dm(&few);
+    assert!(!o.status.success() && stderr(&o).contains("batches of 32"), "{}", stderr(&o));
+}
