@@ -200,6 +200,16 @@ pub fn record_from_bytes<B: Backend, R: Record<B>>(bytes: Vec<u8>, device: &B::D
         .map_err(|e| Error::invalid(what, format!("cannot load the record: {e}")))
 }
 
+/// A distinct, reproducible seed for step `step` of a run seeded with `seed` (SplitMix64 of the pair). Trainers
+/// reseed the backend and their own streams from it before every step, so a resumed run repeats an uninterrupted
+/// one.
+pub fn step_seed(seed: u64, step: u64) -> u64 {
+    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// Linear warm-up to a base learning rate, then constant (the paper's schedule for both stages).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Warmup {

@@ -30,7 +30,7 @@ use crate::loss::diffusion_loss;
 use crate::model::{Denoise, TextToTokens};
 use crate::process::{LogSchedule, q_sample};
 use crate::sample::{SampleConfig, SampleRequest, sample};
-use crate::train::{DiffusionTrainConfig, TrainedDiffusion};
+use crate::train::{DiffusionTrainConfig, TrainedDiffusion, step_batch};
 
 /// Captions in the style of the synthetic dataset's, of 4 to 13 words; benchmark batches cycle through them.
 pub const CAPTIONS: &[&str] = &[
@@ -261,7 +261,8 @@ pub fn train_step<B: AutodiffBackend>(
     let mut times = Vec::with_capacity(iters);
     let mut last_loss = f64::NAN;
     for i in 0..warmup + iters {
-        let b = random_batch::<B>(&data, batch, n, schedule.steps(), config.text_drop, &mut rng, device);
+        let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len())).collect();
+        let b = step_batch::<B>(&data, &indices, n, schedule.steps(), config.text_drop, &mut rng, device);
         let started = Instant::now();
         let x_t = q_sample(&schedule, b.x0.clone(), b.t.clone(), b.uniforms);
         let texts: Vec<&str> = b.captions.iter().map(String::as_str).collect();
@@ -288,48 +289,6 @@ pub fn train_step<B: AutodiffBackend>(
         step: Timing::from_seconds(&times)?,
         last_loss,
     })
-}
-
-/// The tensors of one benchmark training batch.
-struct Batch<B: Backend> {
-    x0: Tensor<B, 2, Int>,
-    t: Tensor<B, 1, Int>,
-    uniforms: Tensor<B, 2>,
-    drop: Tensor<B, 1, Bool>,
-    captions: Vec<String>,
-}
-
-/// `batch` random items of `data`, padded with `[PAD]` to `n` tokens, with `t ~ U{1..steps}`, the forward
-/// sample's uniforms and the text drop, as the training loop draws them.
-fn random_batch<B: Backend>(
-    data: &TokenDataset,
-    batch: usize,
-    n: usize,
-    steps: usize,
-    text_drop: f64,
-    rng: &mut ChaCha8Rng,
-    device: &B::Device,
-) -> Batch<B> {
-    let pad = data.num_codes() as i64;
-    let mut ids = vec![pad; batch * n];
-    let mut captions = Vec::with_capacity(batch);
-    for row in ids.chunks_mut(n) {
-        let item = &data.items()[rng.random_range(0..data.len())];
-        for (slot, &id) in row.iter_mut().zip(&item.tokens) {
-            *slot = i64::from(id);
-        }
-        captions.push(item.captions[0].clone());
-    }
-    let t: Vec<i64> = (0..batch).map(|_| rng.random_range(1..=steps) as i64).collect();
-    let uniforms: Vec<f32> = (0..batch * n).map(|_| rng.random::<f32>()).collect();
-    let drop: Vec<bool> = (0..batch).map(|_| rng.random_bool(text_drop)).collect();
-    Batch {
-        x0: Tensor::from_data(TensorData::new(ids, [batch, n]), device),
-        t: Tensor::from_data(TensorData::new(t, [batch]), device),
-        uniforms: Tensor::from_data(TensorData::new(uniforms, [batch, n]), device),
-        drop: Tensor::from_data(TensorData::new(drop, [batch]), device),
-        captions,
-    }
 }
 
 #[cfg(test)]

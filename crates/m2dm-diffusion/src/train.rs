@@ -24,7 +24,7 @@ use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes};
+use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
 use m2dm_core::text::{Vocabulary, WordEncoderConfig};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -256,17 +256,17 @@ struct LogEntry {
 }
 
 /// The tensors of one training (or validation) batch.
-struct StepBatch<B: Backend> {
-    x0: Tensor<B, 2, Int>,
-    t: Tensor<B, 1, Int>,
-    uniforms: Tensor<B, 2>,
-    drop: Tensor<B, 1, Bool>,
-    captions: Vec<String>,
+pub(crate) struct StepBatch<B: Backend> {
+    pub(crate) x0: Tensor<B, 2, Int>,
+    pub(crate) t: Tensor<B, 1, Int>,
+    pub(crate) uniforms: Tensor<B, 2>,
+    pub(crate) drop: Tensor<B, 1, Bool>,
+    pub(crate) captions: Vec<String>,
 }
 
 /// Builds the batch of `indices`: sequences padded with `[PAD]` (cut to `n`), one caption each, `t`, the forward
 /// sample's uniforms and the text drop, all from `rng`.
-fn step_batch<B: Backend>(
+pub(crate) fn step_batch<B: Backend>(
     data: &TokenDataset,
     indices: &[usize],
     n: usize,
@@ -307,14 +307,6 @@ fn batch_indices(len: usize, batch_size: usize, seed: u64, step: u64) -> Vec<usi
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(step_seed(seed, epoch) ^ 0x5eed));
     let start = within * batch_size;
     order[start..(start + batch_size).min(len)].to_vec()
-}
-
-fn step_seed(seed: u64, step: u64) -> u64 {
-    // SplitMix64 of (seed, step): a distinct, reproducible seed for every step.
-    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Scores `model` on `data`: items in order, `batch_size` at a time, at most `max_batches` batches (0: all), each

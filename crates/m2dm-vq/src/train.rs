@@ -24,7 +24,7 @@ use burn::tensor::{Tensor, TensorData};
 use m2dm_core::dataset::{Batcher, MotionDataset};
 use m2dm_core::kinematics_tensor::recover_from_ric;
 use m2dm_core::normalize::MeanStd;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes};
+use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
 use m2dm_core::{DatasetKind, MotionLayout};
 use serde::{Deserialize, Serialize};
 
@@ -312,14 +312,6 @@ struct TrainerState {
     rng_word_pos: String,
     /// Last step each code was used (dead-code restart).
     last_used: Vec<u64>,
-}
-
-fn step_seed(seed: u64, step: u64) -> u64 {
-    // SplitMix64 of (seed, step): a distinct, reproducible backend seed for every step.
-    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Train (or resume) a VQ-VAE in `run`.

@@ -27,7 +27,10 @@ use burn::tensor::{Tensor, TensorData};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{Batch, Batcher, MotionDataset};
 use m2dm_core::normalize::MeanStd;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, record_from_bytes, record_to_bytes};
+use m2dm_core::run::{CheckpointState, Progress, RunDir, record_from_bytes, record_to_bytes, step_seed};
+
+/// Mixed into the seed so that the evaluator's step seeds differ from the other trainers' for the same seed.
+const STEP_SALT: u64 = 0xE7A1_0000_0000_0000;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -206,14 +209,6 @@ pub struct TrainSummary {
     pub seconds: f64,
 }
 
-fn step_seed(seed: u64, step: u64) -> u64 {
-    // SplitMix64 of (seed, step).
-    let mut z = seed ^ 0xE7A1_0000_0000_0000 ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The motion of a batch as the movement encoder takes it: `[batch, frames, dim_pose − 4]`.
 fn batch_motion<B: Backend>(batch: &mut Batch, config: &EvaluatorConfig, device: &B::Device) -> Tensor<B, 3> {
     let shape = batch.shape();
@@ -369,10 +364,11 @@ pub fn train<B: AutodiffBackend>(
     let mut last_val = None;
     let margin = config.negative_margin;
     while step < end {
-        B::seed(device, step_seed(config.seed, step));
+        B::seed(device, step_seed(config.seed ^ STEP_SALT, step));
         let Some(mut batch) = batcher.batch_at_step(step) else { break };
         let b = batch.len();
-        let shift = rand_chacha::ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 1, step)).random_range(1..b);
+        let shift =
+            rand_chacha::ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 1 ^ STEP_SALT, step)).random_range(1..b);
         let (text, motion) = embed_batch(&nets, &vocabulary, &config.model, &mut batch, device);
         let order: Vec<i64> = (0..b).map(|i| ((i + shift) % b) as i64).collect();
         let order = Tensor::<B, 1, burn::tensor::Int>::from_data(TensorData::new(order, [b]), device);

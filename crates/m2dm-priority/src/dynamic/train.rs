@@ -26,7 +26,7 @@ use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes};
+use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -228,14 +228,6 @@ struct LogEntry {
     steps_per_second: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     evaluation: Option<Evaluation>,
-}
-
-fn step_seed(seed: u64, step: u64) -> u64 {
-    // SplitMix64 of (seed, step): a distinct, reproducible seed for every step.
-    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 fn check_sequences(what: &str, sequences: &[Vec<usize>], config: &MaskingPolicyConfig) -> Result<(), Error> {
