@@ -314,4 +314,60 @@ mod wgpu_vs_ndarray {
             },
         );
     }
+
+    /// Token ids of 3 captions in `[3, 10]`: `start … end` then padding with `pad`, lengths 10, 6 and 3; content ids
+    /// below `top`.
+    fn caption_ids(start: i64, end: i64, pad: i64, top: i64) -> TensorData {
+        let lengths = [10usize, 6, 3];
+        let mut ids = Vec::new();
+        for (row, &n) in lengths.iter().enumerate() {
+            for i in 0..10 {
+                ids.push(match i {
+                    0 => start,
+                    i if i + 1 == n => end,
+                    i if i < n => 1 + ((row * 10 + i) as i64 * 7919) % (top - 1),
+                    _ => pad,
+                });
+            }
+        }
+        TensorData::new(ids, [3, 10])
+    }
+
+    /// CLIP's text tower (m2dm-core `text::clip`, tiny: OpenAI's vocabulary, width 16, 2 layers) on 3 captions'
+    /// ids, padded with 0 after `<|endoftext|>`: the hidden states `[3, 10, 16]` flattened, then the text
+    /// embeddings at the end-of-text tokens (argmax pooling), `[3, 176]` together.
+    /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.
+    #[test]
+    fn clip_text_tiny() {
+        use m2dm_core::text::ClipTextConfig;
+        let ids = caption_ids(49406, 49407, 0, 49406);
+        assert_equivalent!("clip text tiny", Tolerance::rel_abs(1e-4, 1e-5),
+            build: |device| ClipTextConfig::tiny().init(device),
+            run: |model, device| {
+                let out = model.forward(Tensor::from_data(ids.clone(), device));
+                Tensor::cat(vec![out.hidden.flatten::<2>(1, 2), out.embeds], 1)
+            },
+        );
+    }
+
+    /// BERT with mean pooling (m2dm-core `text::bert`, tiny: BERT's vocabulary, width 16, 2 layers) on 3 captions'
+    /// ids with their padding mask: the hidden states `[3, 10, 16]` flattened, then the normalised mean-pooled
+    /// embeddings, `[3, 176]` together.
+    /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.
+    #[test]
+    fn bert_tiny_mean_pooled() {
+        use m2dm_core::text::BertConfig;
+        let ids = caption_ids(101, 102, 0, 30000);
+        let pad = TensorData::new(
+            ids.iter::<i64>().enumerate().map(|(i, _)| i % 10 >= [10, 6, 3][i / 10]).collect::<Vec<bool>>(),
+            [3, 10],
+        );
+        assert_equivalent!("bert tiny", Tolerance::rel_abs(1e-4, 1e-5),
+            build: |device| BertConfig::tiny().init(device),
+            run: |model, device| {
+                let out = model.forward(Tensor::from_data(ids.clone(), device), Tensor::from_data(pad.clone(), device));
+                Tensor::cat(vec![out.hidden.flatten::<2>(1, 2), out.pooled], 1)
+            },
+        );
+    }
 }

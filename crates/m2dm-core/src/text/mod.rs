@@ -5,12 +5,23 @@
 //! padding mask, and a pooled vector), so that a frozen pretrained encoder (CLIP, as M2DM uses, §4.1) can stand in
 //! for the built-in one later. The built-in encoder works offline: it is the default for the embedded synthetic
 //! data, is trained jointly with the denoiser, and its vocabulary is saved with the model.
+//!
+//! Pretrained, frozen encoders loaded from HuggingFace checkpoints: CLIP's text tower ([`clip`],
+//! [`ClipTextEncoder`]) and BERT with sentence-transformers' mean pooling, as all-MiniLM-L6-v2 ([`bert`],
+//! [`BertTextEncoder`]), with their tokenisers ([`tokenizer`]).
 
+pub mod bert;
+pub mod clip;
+mod hf;
+pub mod tokenizer;
 mod vocabulary;
 mod word_encoder;
 
 use burn::tensor::{Bool, Tensor, backend::Backend};
 
+pub use bert::{BertConfig, BertModel, BertTextEncoder};
+pub use clip::{ClipTextConfig, ClipTextEncoder, ClipTextModel};
+pub use tokenizer::{TextTokenizer, TokenBatch};
 pub use vocabulary::{PAD, PAD_ID, UNK, UNK_ID, Vocabulary, split_words};
 pub use word_encoder::{WordEncoder, WordEncoderConfig};
 
