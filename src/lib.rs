@@ -13,5 +13,6 @@
 pub mod backend;
 pub mod cli;
 pub mod export;
+pub mod import;
 pub mod plot;
 pub mod progress;

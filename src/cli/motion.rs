@@ -1,4 +1,4 @@
-//! `m2dm motion ...`: conversions between feature and joint files, and export to BVH and GIF.
+//! `m2dm motion ...`: conversions between feature and joint files, BVH import, and export to BVH and GIF.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -11,6 +11,7 @@ use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{DatasetKind, Features, Joints, MotionLayout, Skeleton, npy};
 
 use crate::export::{bvh, render};
+use crate::import;
 
 /// Motion conversions and export.
 #[derive(Debug, Subcommand)]
@@ -36,6 +37,38 @@ pub enum MotionCommand {
         /// Output features `.npy`, float32 (T−1, 263).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// HumanML3D features (T−1, 263) from a BVH file of any skeleton, through a joint map.
+    ///
+    /// The file's joints are mapped to the 22 t2m joints: by a built-in map chosen from the joint
+    /// names (m2dm's own BVH export; the CMU/Poser skeleton of cgspeed's conversions: hip, abdomen,
+    /// chest, rThigh, ...; Mocapbank's: Hips, Chest, Chest2, LeftHip, ...), or by `--map MAP.toml`.
+    /// t2m spine, neck and collar joints the source lacks are placed on the line between their
+    /// mapped chain neighbours at the t2m bone-length fraction; toes without a joint (or end site,
+    /// named PARENT.end) are the ankle plus 0.13 m forward and 0.06 m down, turned with the ankle.
+    /// The motion is resampled to 20 fps (local rotations slerped), converted to metres, Y up,
+    /// facing +Z, and goes through HumanML3D's process_file (retarget to the t2m skeleton, floor,
+    /// face +Z).
+    ///
+    /// Map file (TOML): optional `units = "m"|"cm"|"inch"` (default: metres if the rest-pose leg
+    /// is shorter than 5 units, else centimetres), `up = "y"|"z"` (default y), `forward = "z"|"-z"|"x"|...`
+    /// (default z; -y when Z is up), and a `[joints]` table of t2m joint = BVH joint, e.g.
+    /// `pelvis = "hip"`, `L_Hip = "lThigh"`, `left_foot = "lFoot.end"`. Required: pelvis, hips,
+    /// knees, ankles, shoulders, elbows, wrists and head.
+    FromBvh {
+        /// The BVH file.
+        #[arg(long)]
+        bvh: PathBuf,
+        /// Output features `.npy`, float32 (T−1, 263), 20 fps.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the joints `.npy`, float32 (T−1, 22, 3): `recover_from_ric` of the features
+        /// (t2m skeleton, grounded, frame 0 at the origin facing +Z), as HumanML3D's new_joints/.
+        #[arg(long)]
+        joints_out: Option<PathBuf>,
+        /// A joint map file (TOML) for skeletons without a built-in map.
+        #[arg(long)]
+        map: Option<PathBuf>,
     },
     /// A BVH file for animation tools, on the t2m target skeleton (HumanML3D only).
     ///
@@ -171,6 +204,30 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             let a = f.into_array();
             npy::write_f32(&out, &a.shape, &a.data)?;
             eprintln!("wrote {} ({frames} frames, {} dims)", out.display(), a.shape[1]);
+        }
+        MotionCommand::FromBvh { bvh, out, joints_out, map } => {
+            let map = map.as_deref().map(import::map::JointMap::read).transpose()?;
+            let m =
+                import::import_file(&bvh, map.as_ref()).with_context(|| format!("cannot import {}", bvh.display()))?;
+            let frames = m.features.frames();
+            let f = m.features.into_array();
+            npy::write_f32(&out, &f.shape, &f.data)?;
+            if let Some(path) = &joints_out {
+                let j = m.joints.into_array();
+                npy::write_f32(path, &j.shape, &j.data)?;
+            }
+            let filled = if m.filled_in.is_empty() { "none".to_owned() } else { m.filled_in.join(", ") };
+            eprintln!(
+                "{}: {} frames at {:.2} fps, joint map {}, filled in: {filled}",
+                bvh.display(),
+                m.source_frames,
+                m.source_fps,
+                m.map
+            );
+            eprintln!("wrote {} ({frames} frames at 20 fps, {} dims)", out.display(), f.shape[1]);
+            if let Some(path) = &joints_out {
+                eprintln!("wrote {} ({frames} frames, 22 joints)", path.display());
+            }
         }
         MotionCommand::Bvh { input, out, fps, units } => {
             let (joints, _, source) = load_motion(&input)?;
