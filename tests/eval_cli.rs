@@ -141,6 +141,26 @@ fn train_an_evaluator_and_run_the_protocol() {
     let again: Value = serde_json::from_str(&stdout(&ok(&args))).unwrap();
     assert_eq!(again["rows"], report["rows"]);
 
+    // Two runs side by side (the same one twice: the same samples, so the same R-Precision, FID and MModality),
+    // and the random-token row.
+    let mut two = args.to_vec();
+    two.extend(["--model", s(&diffusion), "--name", "first", "--name", "second", "--random-tokens"]);
+    let both: Value = serde_json::from_str(&stdout(&ok(&two))).unwrap();
+    let names: Vec<&str> = both["rows"].as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["real", "reconstruction", "first", "second", "random_tokens"]);
+    for metric in ["r_precision", "fid", "mm_dist", "mmodality"] {
+        assert_eq!(both["rows"][2][metric], both["rows"][3][metric], "{metric}");
+    }
+    assert_eq!(both["rows"][2]["fid"], report["rows"][2]["fid"], "a second run does not change the first's samples");
+    assert!(both["rows"][4]["mmodality"].is_null());
+    assert!(both["rows"][4]["fid"]["mean"].as_f64().unwrap() > 0.0);
+    let mut unnamed = two.clone();
+    unnamed.truncate(args.len() + 2);
+    unnamed.push("--name");
+    unnamed.push("only-one");
+    let o = m2dm(&unnamed);
+    assert!(!o.status.success() && stderr(&o).contains("one name per run"), "{}", stderr(&o));
+
     // Only the real and reconstruction rows.
     let mut short = args.to_vec();
     short.push("--no-generated");

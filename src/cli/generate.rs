@@ -112,8 +112,8 @@ struct Tokens<'a> {
 
 /// A loaded diffusion run with its VQ-VAE: everything generation needs.
 pub struct Generator {
-    diffusion: TrainedDiffusion<Backend>,
-    vq: TrainedVq<Backend>,
+    pub(crate) diffusion: TrainedDiffusion<Backend>,
+    pub(crate) vq: TrainedVq<Backend>,
     model_dir: PathBuf,
 }
 
