@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod data;
+pub mod demo;
 pub mod eval;
 pub mod generate;
 pub mod metrics;
@@ -58,6 +59,9 @@ pub enum Command {
     /// Per-code priorities (paper §3.3): static from token frequencies, dynamic from a masking agent; plots.
     #[command(subcommand)]
     Priority(priority::PriorityCommand),
+    /// The whole pipeline on the built-in synthetic data: data, VQ-VAE, priorities, two denoisers, evaluator,
+    /// evaluation and example prompts, with REPORT.md and report.json (about 15 minutes on 2 cores; --quick: 3).
+    Demo(demo::DemoArgs),
 }
 
 /// Run a parsed command line. `Ok(code)` is the process exit code (a check that found problems
@@ -74,5 +78,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Generate(args) => generate::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Priority(cmd) => priority::run(cmd),
+        Command::Demo(args) => demo::run(args),
     }
 }

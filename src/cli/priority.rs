@@ -184,14 +184,14 @@ fn write_priorities(out: &Path, priorities: &Priorities) -> anyhow::Result<()> {
 
 /// What `priority static` and `priority dynamic` print on stdout besides writing the file.
 #[derive(Serialize)]
-struct ScoreSummary {
+pub(crate) struct ScoreSummary {
     out: String,
     method: m2dm_priority::Method,
     measure: Measure,
     codebook_size: usize,
-    codes_seen: usize,
-    min: f32,
-    max: f32,
+    pub(crate) codes_seen: usize,
+    pub(crate) min: f32,
+    pub(crate) max: f32,
     /// Occurrence-weighted mean over the training tokens (1 by construction).
     weighted_mean: f64,
 }
@@ -213,6 +213,13 @@ fn summary(out: &Path, priorities: &Priorities, frequencies: &CodeFrequencies) -
 }
 
 fn run_static(args: StaticArgs) -> anyhow::Result<ExitCode> {
+    let summary = static_priority_file(&args)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `m2dm priority static` without the printing: writes `args.out` and returns its summary.
+pub(crate) fn static_priority_file(args: &StaticArgs) -> anyhow::Result<ScoreSummary> {
     refuse_existing(&args.out, args.force)?;
     let k = codebook_size(&args.vq)?;
     let train = sequences(&args.vq, &args.data, Split::Train, k)?;
@@ -230,8 +237,7 @@ fn run_static(args: StaticArgs) -> anyhow::Result<ExitCode> {
         s.max,
         args.out.display()
     );
-    println!("{}", serde_json::to_string(&s)?);
-    Ok(ExitCode::SUCCESS)
+    Ok(s)
 }
 
 fn default_run_dir(out: &Path) -> PathBuf {

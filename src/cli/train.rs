@@ -122,15 +122,24 @@ fn warn_skipped(split: Split, report: &LoadReport) {
 }
 
 fn train_vq(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
+    let summary = train_vq_run(&args)?;
+    if !summary.is_null() {
+        println!("{summary}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `m2dm train vq` without the printing: the summary as JSON (`null` after `--print-config`).
+pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Value> {
     let (config, run) = if args.resume {
         let run = RunDir::resume(&args.out)?;
         let config: VqTrainConfig = run.config()?;
         (config, run)
     } else {
-        let config = vq_config(&args)?;
+        let config = vq_config(args)?;
         if args.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
-            return Ok(ExitCode::SUCCESS);
+            return Ok(serde_json::Value::Null);
         }
         let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
         (config, run)
@@ -158,6 +167,5 @@ fn train_vq(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
         config.model.codebook_size,
         v.perplexity
     );
-    println!("{}", serde_json::to_string(&summary)?);
-    Ok(ExitCode::SUCCESS)
+    Ok(serde_json::to_value(&summary)?)
 }

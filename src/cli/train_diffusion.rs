@@ -156,6 +156,15 @@ fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig
 
 /// Run `m2dm train diffusion`.
 pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
+    let summary = train_diffusion_run(&args)?;
+    if !summary.is_null() {
+        println!("{summary}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `m2dm train diffusion` without the printing: the summary as JSON (`null` after `--print-config`).
+pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<serde_json::Value> {
     let vq_config: m2dm_vq::train::VqTrainConfig = RunDir::open(&args.vq)
         .and_then(|r| r.config())
         .with_context(|| format!("{} is not a VQ-VAE run", args.vq.display()))?;
@@ -171,11 +180,11 @@ pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
         (trained.config, run, vocabulary, trained.priorities)
     } else {
         let priorities = args.priority.as_deref().map(|p| read_priorities(p, codebook_size)).transpose()?;
-        let (config, vocabulary) = base_config(&args)?.for_data(&train_data);
+        let (config, vocabulary) = base_config(args)?.for_data(&train_data);
         config.validate().context("invalid diffusion training config")?;
         if args.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
-            return Ok(ExitCode::SUCCESS);
+            return Ok(serde_json::Value::Null);
         }
         let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
         copy_vq(&args.vq, &args.out)?;
@@ -214,6 +223,5 @@ pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
             100.0 * v.x0_accuracy
         );
     }
-    println!("{}", serde_json::to_string(&summary)?);
-    Ok(ExitCode::SUCCESS)
+    Ok(serde_json::to_value(&summary)?)
 }

@@ -92,15 +92,24 @@ fn config(args: &TrainEvaluatorArgs) -> anyhow::Result<EvaluatorTrainConfig> {
 
 /// Run `m2dm train evaluator`.
 pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
+    let summary = train_evaluator_run(&args)?;
+    if !summary.is_null() {
+        println!("{summary}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `m2dm train evaluator` without the printing: the summary as JSON (`null` after `--print-config`).
+pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<serde_json::Value> {
     let (config, run) = if args.resume {
         let run = RunDir::resume(&args.out)?;
         let config: EvaluatorTrainConfig = run.config()?;
         (config, run)
     } else {
-        let config = config(&args)?;
+        let config = config(args)?;
         if args.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
-            return Ok(ExitCode::SUCCESS);
+            return Ok(serde_json::Value::Null);
         }
         let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
         (config, run)
@@ -129,14 +138,10 @@ pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
         v.mm_dist,
         v.pairs
     );
-    println!(
-        "{}",
-        serde_json::json!({
-            "steps": summary.steps,
-            "new_steps": summary.new_steps,
-            "seconds": summary.seconds,
-            "validation": v,
-        })
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok(serde_json::json!({
+        "steps": summary.steps,
+        "new_steps": summary.new_steps,
+        "seconds": summary.seconds,
+        "validation": v,
+    }))
 }

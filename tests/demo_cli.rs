@@ -1,0 +1,102 @@
+//! `m2dm demo` end to end with a micro plan (the numbers are meaningless at these sizes; the stages, the
+//! report's structure, continuing a demo and the errors are what is tested). The full plan's quality bar is
+//! measured by hand (README, issue notes): it takes 15 minutes.
+
+#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
+
+mod common;
+
+use common::cli::{m2dm, s, stderr};
+use serde_json::{Value, json};
+
+const ROWS: [&str; 5] = ["real", "vq_reconstruction", "linear", "static", "random_tokens"];
+const METRICS: [&str; 7] =
+    ["r_precision_top1", "r_precision_top2", "r_precision_top3", "fid", "mm_dist", "diversity", "mmodality"];
+
+#[test]
+fn the_demo_runs_every_stage_writes_its_report_and_continues_where_it_stopped() {
+    let tmp = tempfile::tempdir().unwrap();
+    let plan = tmp.path().join("plan.json");
+    let micro = json!({
+        "name": "micro", "seed": 3, "clips": 240, "vq_steps": 3, "diffusion_steps": 2, "evaluator_steps": 2,
+        "replications": 1, "eval_items": 32, "eval_sampling_steps": 2, "mm_texts": 2, "mm_repeats": 2,
+        "sample_steps": 2
+    });
+    std::fs::write(&plan, micro.to_string()).unwrap();
+    let out = tmp.path().join("demo");
+    let o = m2dm(&["demo", "--out", s(&out), "--plan", s(&plan)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for stage in 1..=7 {
+        assert!(stderr(&o).contains(&format!("[{stage}/7]")), "stage {stage} not shown: {}", stderr(&o));
+    }
+
+    let report: Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let rows = report["rows"].as_object().unwrap();
+    let mut keys: Vec<&str> = rows.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    let mut expected = ROWS.to_vec();
+    expected.sort_unstable();
+    assert_eq!(keys, expected);
+    for row in ROWS {
+        for metric in METRICS {
+            let v = &rows[row][metric];
+            let generated = row == "linear" || row == "static";
+            if metric == "mmodality" && !generated {
+                assert!(v.is_null(), "{row}.{metric} should not be measured: {v}");
+                continue;
+            }
+            let (mean, ci) = (v["mean"].as_f64().unwrap(), v["ci95"].as_f64().unwrap());
+            assert!(mean.is_finite() && mean >= 0.0 && ci >= 0.0, "{row}.{metric} = {v}");
+            if metric.starts_with("r_precision") {
+                assert!(mean <= 1.0, "{row}.{metric} = {v}");
+            }
+        }
+    }
+    // R-Precision is cumulative over the top k.
+    for row in ROWS {
+        let r = |k: &str| rows[row][k]["mean"].as_f64().unwrap();
+        assert!(r("r_precision_top1") <= r("r_precision_top2") && r("r_precision_top2") <= r("r_precision_top3"));
+    }
+    assert!(report["quality_bar"]["passed"].is_boolean());
+    assert_eq!(report["plan"], micro);
+
+    // Every sample's files exist, and REPORT.md links the GIFs and carries the table.
+    let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(md.contains("| row | pairs | R@1 |"), "{md}");
+    let samples = report["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), 4);
+    for sample in samples {
+        for key in ["gif", "bvh"] {
+            let rel = sample[key].as_str().unwrap();
+            assert!(out.join(rel).is_file(), "{rel} missing");
+        }
+        let gif = sample["gif"].as_str().unwrap();
+        assert!(md.contains(&format!("]({gif})")), "REPORT.md does not link {gif}");
+    }
+    for run in ["vq", "linear", "static", "evaluator"] {
+        assert!(out.join(run).join("model.mpk").is_file(), "{run}/model.mpk missing");
+    }
+    let static_config: Value =
+        serde_json::from_slice(&std::fs::read(out.join("static").join("priorities.json")).unwrap()).unwrap();
+    assert!(static_config.is_object() || static_config.is_array(), "the static run keeps its priorities");
+    assert!(!out.join("linear").join("priorities.json").exists(), "the linear run has no priorities");
+
+    // Again with the same plan: the finished stages are kept and the numbers come out the same.
+    let o = m2dm(&["demo", "--out", s(&out), "--plan", s(&plan)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stderr(&o).matches("done already, kept").count(), 6, "{}", stderr(&o));
+    let again: Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(again["rows"], report["rows"]);
+
+    // Other settings in the same directory, a bad plan, and a directory that holds something else are refused.
+    let o = m2dm(&["demo", "--out", s(&out), "--quick"]);
+    assert!(!o.status.success() && stderr(&o).contains("other settings"), "{}", stderr(&o));
+    let bad = tmp.path().join("bad.json");
+    let mut b = micro.clone();
+    b["eval_items"] = 16.into();
+    std::fs::write(&bad, b.to_string()).unwrap();
+    let o = m2dm(&["demo", "--out", s(&tmp.path().join("other")), "--plan", s(&bad)]);
+    assert!(!o.status.success() && stderr(&o).contains("eval_items"), "{}", stderr(&o));
+    let o = m2dm(&["demo", "--out", s(tmp.path()), "--plan", s(&plan)]);
+    assert!(!o.status.success() && stderr(&o).contains("not empty"), "{}", stderr(&o));
+}
