@@ -25,6 +25,7 @@ pub mod features;
 pub mod kinematics;
 pub mod kinematics_tensor;
 pub mod layout;
+pub mod nn;
 pub mod normalize;
 pub mod npy;
 pub mod quat;

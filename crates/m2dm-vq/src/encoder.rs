@@ -6,6 +6,7 @@ use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig, Transf
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::gelu;
 use burn::tensor::{Tensor, backend::Backend};
+use m2dm_core::nn::linear;
 
 use crate::VqVaeConfig;
 use crate::sequence::{div_ceil, pad_mask, sinusoids, stage_factors, zero_padding};
@@ -75,7 +76,7 @@ impl<B: Backend> TemporalConv<B> {
         let out_len = blocks + 1 - per_window;
         let windows: Vec<Tensor<B, 3>> =
             (0..per_window).map(|j| grouped.clone().slice([0..batch, j..j + out_len])).collect();
-        self.linear.forward(Tensor::cat(windows, 2)) // [batch, out_len, channels]
+        linear(&self.linear, Tensor::cat(windows, 2)) // [batch, out_len, channels]
     }
 }
 
@@ -126,7 +127,7 @@ impl<B: Backend> MotionEncoder<B> {
         let frame_pad = pad_mask(&valid, len, &device);
         // Zero the padding first: a fill, so NaN there reaches neither the output nor the weight gradients.
         let features = zero_padding(features, &frame_pad);
-        let mut h = zero_padding(self.input.forward(features), &frame_pad); // [batch, frames, width]
+        let mut h = zero_padding(linear(&self.input, features), &frame_pad); // [batch, frames, width]
         for conv in &self.down {
             let s = conv.stride;
             h = gelu(conv.forward(h)); // [batch, len / s, width]
@@ -138,7 +139,7 @@ impl<B: Backend> MotionEncoder<B> {
         let pad = pad_mask(&valid, tokens, &device);
         let h = h + sinusoids(tokens, width, &device);
         let h = self.transformer.forward(TransformerEncoderInput::new(h).mask_pad(pad.clone()));
-        let z = self.output.forward(self.norm.forward(h)); // [batch, tokens, d]
+        let z = linear(&self.output, self.norm.forward(h)); // [batch, tokens, d]
         zero_padding(z, &pad)
     }
 }
@@ -201,7 +202,7 @@ impl<B: Backend> MotionDecoder<B> {
         let mut valid = token_lengths.to_vec();
         let pad = pad_mask(&valid, tokens, &device);
         let latents = zero_padding(latents, &pad);
-        let h = zero_padding(self.input.forward(latents * self.input_scale), &pad); // [batch, tokens, width]
+        let h = zero_padding(linear(&self.input, latents * self.input_scale), &pad); // [batch, tokens, width]
         let [batch, _, width] = h.dims();
         let h = h + sinusoids(tokens, width, &device);
         let h = self.transformer.forward(TransformerEncoderInput::new(h).mask_pad(pad.clone()));
@@ -215,7 +216,7 @@ impl<B: Backend> MotionDecoder<B> {
             valid.iter_mut().for_each(|n| *n *= s);
             h = zero_padding(gelu(conv.forward(h)), &pad_mask(&valid, len, &device));
         }
-        zero_padding(self.output.forward(h), &pad_mask(&valid, len, &device)) // [batch, frames, D]
+        zero_padding(linear(&self.output, h), &pad_mask(&valid, len, &device)) // [batch, frames, D]
     }
 }
 

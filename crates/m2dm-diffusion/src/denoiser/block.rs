@@ -6,6 +6,7 @@ use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::gelu;
 use burn::tensor::{Tensor, backend::Backend};
+use m2dm_core::nn::linear;
 
 use super::{DenoiserConfig, DenoiserContext};
 
@@ -89,7 +90,7 @@ impl<B: Backend> DenoiserBlock<B> {
         let h = self.norm_cross.forward(x.clone(), time);
         let input = MhaInput::new(h, context.tokens.clone(), context.tokens.clone()).mask_pad(context.padding.clone());
         let x = x + self.dropout.forward(self.cross_attention.forward(input).context);
-        let h = self.mlp_out.forward(gelu(self.mlp_in.forward(self.norm_mlp.forward(x.clone()))));
+        let h = linear(&self.mlp_out, gelu(linear(&self.mlp_in, self.norm_mlp.forward(x.clone()))));
         x + self.dropout.forward(h)
     }
 }

@@ -42,6 +42,7 @@ use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, L
 use burn::tensor::activation::{log_softmax, silu};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::nn::linear;
 use m2dm_core::text::TextFeatures;
 
 pub use block::{AdaLayerNorm, DenoiserBlock};
@@ -282,7 +283,7 @@ impl<B: Backend> Denoiser<B> {
             padding = Tensor::from_data(TensorData::new(vec![true; batch], [batch, 1]), &device);
         }
         let len = len.max(1);
-        let projected = self.text_projection.forward(tokens); // [batch, L, dim]
+        let projected = linear(&self.text_projection, tokens); // [batch, L, dim]
         let null = self.null_text.val().reshape([1, 1, self.dim]);
         let null =
             if len > 1 { Tensor::cat(vec![null, Tensor::zeros([1, len - 1, self.dim], &device)], 1) } else { null };
@@ -331,7 +332,7 @@ impl<B: Backend> Denoiser<B> {
         for block in &self.blocks {
             x = block.forward(x, &time, context);
         }
-        log_softmax(self.logits.forward(self.norm.forward(x)), 2) // [batch, N, K + 1]
+        log_softmax(linear(&self.logits, self.norm.forward(x)), 2) // [batch, N, K + 1]
     }
 }
 
