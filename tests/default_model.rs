@@ -27,6 +27,7 @@ fn the_shipped_model_generates_a_motion_of_the_requested_length() {
     let params: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("params.json")).unwrap()).unwrap();
     assert!(params["model"].as_str().unwrap().ends_with("models/default"), "{}", params["model"]);
+    assert_eq!(params["schedule"], "per-code", "the shipped model is the demo's static-priority run");
 
     // A free length is the model's choice, within the 196-frame window.
     let free = tmp.path().join("free");

@@ -81,10 +81,23 @@ fn the_demo_runs_every_stage_writes_its_report_and_continues_where_it_stopped() 
     assert!(static_config.is_object() || static_config.is_array(), "the static run keeps its priorities");
     assert!(!out.join("linear").join("priorities.json").exists(), "the linear run has no priorities");
 
-    // Again with the same plan: the finished stages are kept and the numbers come out the same.
+    // Again with the same plan: everything is kept, the report too.
     let o = m2dm(&["demo", "--out", s(&out), "--plan", s(&plan)]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(stderr(&o).matches("done already, kept").count(), 6, "{}", stderr(&o));
+    assert_eq!(stderr(&o).matches("done already, kept").count(), 7, "{}", stderr(&o));
+    let again: Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(again, report);
+
+    // An interrupted stage: without the evaluator's final model, it resumes from its checkpoint, and the
+    // evaluation runs again with the same numbers (everything is seeded).
+    std::fs::remove_file(out.join("evaluator").join("model.mpk")).unwrap();
+    let o = m2dm(&["demo", "--out", s(&out), "--plan", s(&plan)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("[6/7] evaluator, small, 2 steps: resuming from the last checkpoint"),
+        "{}",
+        stderr(&o)
+    );
     let again: Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(again["rows"], report["rows"]);
 

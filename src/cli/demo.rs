@@ -401,7 +401,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             train_evaluator_run(&args).map(drop)
         })?;
 
-    // The evaluation and the samples are cheap next to training and always run again.
+    // The evaluation and the samples run again when a stage trained now or there is no report yet.
+    let trained_now = [t.data, t.vq, t.priority, t.linear, t.r#static, t.evaluator].iter().any(|&s| s > 0.0);
+    if !trained_now && out.join("report.json").is_file() && out.join("REPORT.md").is_file() {
+        eprintln!(
+            "[7/7] evaluation and example prompts: done already, kept ({} and {})",
+            out.join("REPORT.md").display(),
+            out.join("report.json").display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     let eval_started = Instant::now();
     eprintln!(
         "[7/7] evaluation ({} replications x {} test items, {} sampling steps) and {} example prompts",
