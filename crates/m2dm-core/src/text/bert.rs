@@ -157,10 +157,7 @@ impl BertConfig {
             layer_norm_eps: json.layer_norm_eps,
             normalize: true,
         };
-        config.validate().map_err(|e| match e {
-            Error::Invalid { what: field, problem } => Error::invalid(format!("{}: {field}", path.display()), problem),
-            e => e,
-        })?;
+        config.validate().map_err(|e| hf::in_config_file(path, e))?;
         Ok(config)
     }
 
@@ -170,7 +167,7 @@ impl BertConfig {
     ///
     /// [`Error::Invalid`] naming the field at fault.
     pub fn validate(&self) -> Result<()> {
-        let fields = [
+        let sizes = [
             ("vocab_size", self.vocab_size),
             ("hidden_size", self.hidden_size),
             ("num_attention_heads", self.num_attention_heads),
@@ -178,21 +175,13 @@ impl BertConfig {
             ("max_position_embeddings", self.max_position_embeddings),
             ("type_vocab_size", self.type_vocab_size),
         ];
-        for (field, value) in fields {
-            if value == 0 {
-                return Err(Error::invalid(format!("BERT config `{field}`"), "must be at least 1, got 0"));
-            }
-        }
-        if !self.hidden_size.is_multiple_of(self.num_attention_heads) {
-            return Err(Error::invalid(
-                "BERT config `num_attention_heads`",
-                format!("({}) must divide hidden_size ({})", self.num_attention_heads, self.hidden_size),
-            ));
-        }
-        if self.layer_norm_eps.is_nan() || self.layer_norm_eps <= 0.0 {
-            return Err(Error::invalid("BERT config `layer_norm_eps`", "must be positive"));
-        }
-        Ok(())
+        hf::check_transformer_config(
+            "BERT config",
+            &sizes,
+            self.hidden_size,
+            self.num_attention_heads,
+            self.layer_norm_eps,
+        )
     }
 
     /// Builds the encoder with fresh weights (lazy, drawn on first use); [`BertModel::load_safetensors`] loads

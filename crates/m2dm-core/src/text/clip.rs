@@ -149,10 +149,7 @@ impl ClipTextConfig {
             projection_dim: json.projection_dim.or(text.projection_dim).unwrap_or(d.projection_dim),
             hidden_act,
         };
-        config.validate().map_err(|e| match e {
-            Error::Invalid { what, problem } => Error::invalid(format!("{}: {what}", path.display()), problem),
-            e => e,
-        })?;
+        config.validate().map_err(|e| hf::in_config_file(path, e))?;
         Ok(config)
     }
 
@@ -162,7 +159,7 @@ impl ClipTextConfig {
     ///
     /// [`Error::Invalid`] naming the field at fault.
     pub fn validate(&self) -> Result<()> {
-        let fields = [
+        let sizes = [
             ("vocab_size", self.vocab_size),
             ("hidden_size", self.hidden_size),
             ("intermediate_size", self.intermediate_size),
@@ -170,21 +167,13 @@ impl ClipTextConfig {
             ("max_position_embeddings", self.max_position_embeddings),
             ("projection_dim", self.projection_dim),
         ];
-        for (field, value) in fields {
-            if value == 0 {
-                return Err(Error::invalid(format!("CLIP text config `{field}`"), "must be at least 1, got 0"));
-            }
-        }
-        if !self.hidden_size.is_multiple_of(self.num_attention_heads) {
-            return Err(Error::invalid(
-                "CLIP text config `num_attention_heads`",
-                format!("({}) must divide hidden_size ({})", self.num_attention_heads, self.hidden_size),
-            ));
-        }
-        if self.layer_norm_eps.is_nan() || self.layer_norm_eps <= 0.0 {
-            return Err(Error::invalid("CLIP text config `layer_norm_eps`", "must be positive"));
-        }
-        Ok(())
+        hf::check_transformer_config(
+            "CLIP text config",
+            &sizes,
+            self.hidden_size,
+            self.num_attention_heads,
+            self.layer_norm_eps,
+        )
     }
 
     /// Builds the tower with fresh weights (lazy, drawn on first use); [`ClipTextModel::load_safetensors`] loads

@@ -203,3 +203,42 @@ pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T
         problem: e.to_string(),
     })
 }
+
+/// The checks every transformer config here shares: each of `sizes` at least 1, `heads` dividing `hidden_size`,
+/// a positive layer-norm epsilon. `model` names the config in the errors (`CLIP text config`, `BERT config`).
+///
+/// # Errors
+///
+/// [`Error::Invalid`] naming the field at fault.
+pub(crate) fn check_transformer_config(
+    model: &str,
+    sizes: &[(&str, usize)],
+    hidden_size: usize,
+    heads: usize,
+    layer_norm_eps: f64,
+) -> Result<()> {
+    for (field, value) in sizes {
+        if *value == 0 {
+            return Err(Error::invalid(format!("{model} `{field}`"), "must be at least 1, got 0"));
+        }
+    }
+    if !hidden_size.is_multiple_of(heads) {
+        return Err(Error::invalid(
+            format!("{model} `num_attention_heads`"),
+            format!("({heads}) must divide hidden_size ({hidden_size})"),
+        ));
+    }
+    if layer_norm_eps.is_nan() || layer_norm_eps <= 0.0 {
+        return Err(Error::invalid(format!("{model} `layer_norm_eps`"), "must be positive"));
+    }
+    Ok(())
+}
+
+/// A config check's error for a config read from `path`: an [`Error::Invalid`] gets the file in front of the
+/// field it names.
+pub(crate) fn in_config_file(path: &Path, error: Error) -> Error {
+    match error {
+        Error::Invalid { what, problem } => Error::invalid(format!("{}: {what}", path.display()), problem),
+        e => e,
+    }
+}
