@@ -9,6 +9,8 @@ use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{LoadReport, MotionDataset, Split};
 use m2dm_core::run::RunDir;
 use m2dm_vq::train::{VqTrainConfig, train};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 use crate::backend::{self, TrainBackend};
 use crate::progress::Bar;
@@ -121,28 +123,46 @@ fn warn_skipped(split: Split, report: &LoadReport) {
     }
 }
 
-fn train_vq(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
-    let summary = train_vq_run(&args)?;
+/// Prints a training command's JSON summary on stdout (nothing for `null`: `--print-config` printed the config).
+pub(crate) fn print_summary(summary: serde_json::Value) -> ExitCode {
     if !summary.is_null() {
         println!("{summary}");
     }
-    Ok(ExitCode::SUCCESS)
+    ExitCode::SUCCESS
+}
+
+/// The config and run directory of a training command. With `resume`, `out` is reopened with the config saved in
+/// it; otherwise `make` builds the config, which `print_config` prints (then `None`: nothing to train), and a new
+/// run directory is created with it.
+pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
+    out: &Path,
+    resume: bool,
+    print_config: bool,
+    make: impl FnOnce() -> anyhow::Result<C>,
+) -> anyhow::Result<Option<(C, RunDir)>> {
+    if resume {
+        let run = RunDir::resume(out)?;
+        let config: C = run.config()?;
+        return Ok(Some((config, run)));
+    }
+    let config = make()?;
+    if print_config {
+        println!("{}", serde_json::to_string_pretty(&config)?);
+        return Ok(None);
+    }
+    let run = RunDir::create(out, &serde_json::to_string_pretty(&config)?)?;
+    Ok(Some((config, run)))
+}
+
+fn train_vq(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
+    Ok(print_summary(train_vq_run(&args)?))
 }
 
 /// `m2dm train vq` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Value> {
-    let (config, run) = if args.resume {
-        let run = RunDir::resume(&args.out)?;
-        let config: VqTrainConfig = run.config()?;
-        (config, run)
-    } else {
-        let config = vq_config(args)?;
-        if args.print_config {
-            println!("{}", serde_json::to_string_pretty(&config)?);
-            return Ok(serde_json::Value::Null);
-        }
-        let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
-        (config, run)
+    let Some((config, run)) = open_run::<VqTrainConfig>(&args.out, args.resume, args.print_config, || vq_config(args))?
+    else {
+        return Ok(serde_json::Value::Null);
     };
     let train_data = load_split(&args.data, config.dataset, Split::Train)?;
     let val_data = load_split(&args.data, config.dataset, Split::Val)?;

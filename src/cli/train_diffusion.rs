@@ -16,7 +16,7 @@ use m2dm_diffusion::train::{DiffusionTrainConfig, train};
 use serde::Deserialize;
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{Preset, load_split};
+use crate::cli::train::{Preset, load_split, print_summary};
 use crate::progress::Bar;
 
 /// Where a diffusion run keeps its copy of the VQ-VAE.
@@ -156,11 +156,7 @@ fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig
 
 /// Run `m2dm train diffusion`.
 pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
-    let summary = train_diffusion_run(&args)?;
-    if !summary.is_null() {
-        println!("{summary}");
-    }
-    Ok(ExitCode::SUCCESS)
+    Ok(print_summary(train_diffusion_run(&args)?))
 }
 
 /// `m2dm train diffusion` without the printing: the summary as JSON (`null` after `--print-config`).

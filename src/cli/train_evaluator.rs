@@ -9,11 +9,10 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::Split;
-use m2dm_core::run::RunDir;
 use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
 
 use crate::backend::{self, TrainBackend};
-use crate::cli::train::load_split;
+use crate::cli::train::{load_split, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Evaluator sizes.
@@ -92,28 +91,13 @@ fn config(args: &TrainEvaluatorArgs) -> anyhow::Result<EvaluatorTrainConfig> {
 
 /// Run `m2dm train evaluator`.
 pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
-    let summary = train_evaluator_run(&args)?;
-    if !summary.is_null() {
-        println!("{summary}");
-    }
-    Ok(ExitCode::SUCCESS)
+    Ok(print_summary(train_evaluator_run(&args)?))
 }
 
 /// `m2dm train evaluator` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<serde_json::Value> {
-    let (config, run) = if args.resume {
-        let run = RunDir::resume(&args.out)?;
-        let config: EvaluatorTrainConfig = run.config()?;
-        (config, run)
-    } else {
-        let config = config(args)?;
-        if args.print_config {
-            println!("{}", serde_json::to_string_pretty(&config)?);
-            return Ok(serde_json::Value::Null);
-        }
-        let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
-        (config, run)
-    };
+    let opened = open_run::<EvaluatorTrainConfig>(&args.out, args.resume, args.print_config, || config(args))?;
+    let Some((config, run)) = opened else { return Ok(serde_json::Value::Null) };
     let train_data = load_split(&args.data, config.dataset, Split::Train)?;
     let val_data = load_split(&args.data, config.dataset, Split::Val)?;
     eprintln!(
