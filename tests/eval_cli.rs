@@ -161,6 +161,47 @@ fn train_an_evaluator_and_run_the_protocol() {
     let o = m2dm(&unnamed);
     assert!(!o.status.success() && stderr(&o).contains("one name per run"), "{}", stderr(&o));
 
+    // Paraphrases: generating from each caption itself gives the same report; from other words, other generated
+    // rows but the same real rows; a caption without a paraphrase, or an empty one, is named.
+    let mut captions = std::collections::BTreeSet::new();
+    for id in std::fs::read_to_string(data.join("test.txt")).unwrap().split_whitespace() {
+        for line in std::fs::read_to_string(data.join("texts").join(format!("{id}.txt"))).unwrap().lines() {
+            captions.insert(line.split('#').next().unwrap().to_owned());
+        }
+    }
+    let write = |name: &str, f: &dyn Fn(&str) -> String| {
+        let map: serde_json::Map<String, Value> = captions.iter().map(|c| (c.clone(), Value::from(f(c)))).collect();
+        let path = tmp.path().join(name);
+        std::fs::write(&path, serde_json::to_string(&map).unwrap()).unwrap();
+        path
+    };
+    let identity = write("identity.json", &|c| c.to_owned());
+    let mut para = args.to_vec();
+    para.extend(["--paraphrases", s(&identity)]);
+    let same: Value = serde_json::from_str(&stdout(&ok(&para))).unwrap();
+    assert_eq!(same["rows"], report["rows"]);
+    assert_eq!(
+        (same["settings"]["paraphrased"].as_bool(), report["settings"]["paraphrased"].as_bool()),
+        (Some(true), Some(false))
+    );
+    let reworded = write("reworded.json", &|_| "somebody stands idle".to_owned());
+    *para.last_mut().unwrap() = s(&reworded);
+    let other: Value = serde_json::from_str(&stdout(&ok(&para))).unwrap();
+    assert_eq!(other["rows"][0], report["rows"][0], "the real row reads the original captions");
+    assert_ne!(other["rows"][2]["fid"], report["rows"][2]["fid"], "the generated row reads the paraphrases");
+    let first = captions.iter().next().unwrap().clone();
+    let empty = write("empty.json", &|c| if c == first { String::new() } else { c.to_owned() });
+    *para.last_mut().unwrap() = s(&empty);
+    let o = m2dm(&para);
+    assert!(!o.status.success() && stderr(&o).contains("is empty"), "{}", stderr(&o));
+    let mut missing: serde_json::Map<String, Value> = serde_json::Map::new();
+    missing.insert("a caption of no test item".into(), "words".into());
+    let path = tmp.path().join("missing.json");
+    std::fs::write(&path, serde_json::to_string(&missing).unwrap()).unwrap();
+    *para.last_mut().unwrap() = s(&path);
+    let o = m2dm(&para);
+    assert!(!o.status.success() && stderr(&o).contains("no paraphrase of"), "{}", stderr(&o));
+
     // Only the real and reconstruction rows.
     let mut short = args.to_vec();
     short.push("--no-generated");

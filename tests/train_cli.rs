@@ -202,3 +202,70 @@ fn train_diffusion_and_generate_from_the_command_line() {
     let o = m2dm(&["generate", "--model", s(&vq), "--text", "a walk", "--out", s(&tmp.path().join("bad"))]);
     assert!(!o.status.success() && stderr(&o).contains("diffusion run"), "{}", stderr(&o));
 }
+
+/// `--text-encoder minilm:DIR` (the tiny sentence-transformers fixture): the run records the encoder, has no
+/// vocabulary, resumes, and generates through the encoder it records; bad encoder choices are refused up front.
+#[test]
+fn train_diffusion_on_a_frozen_text_encoder_from_the_command_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, vq) = micro_vq(tmp.path());
+    let run = tmp.path().join("minilm");
+    let config = tmp.path().join("diffusion.json");
+    let micro = r#"{"batch_size": 4, "steps": 4, "warmup_steps": 1, "log_every": 1, "val_every": 4, "val_batches": 1,
+        "checkpoint_every": 2}"#;
+    std::fs::write(&config, micro).unwrap();
+    let encoder = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/text/minilm_tiny");
+    let choice = format!("minilm:{}", s(&encoder));
+    let train = |extra: &[&str]| {
+        let mut a = vec!["train", "diffusion", "--vq", s(&vq), "--data", s(&data), "--out", s(&run)];
+        a.extend_from_slice(extra);
+        m2dm(&a)
+    };
+    for (bad, needle) in [
+        ("bert:/x", "builtin, clip:PATH or minilm:PATH"),
+        ("minilm:", "path of the encoder's directory is empty"),
+        ("minilm:/no/such/encoder", "/no/such/encoder"),
+    ] {
+        let o = train(&["--config", s(&config), "--text-encoder", bad]);
+        assert!(!o.status.success() && stderr(&o).contains(needle), "{bad}: {}", stderr(&o));
+        assert!(!run.exists(), "{bad}: nothing is written");
+    }
+
+    let o = train(&["--config", s(&config), "--text-encoder", &choice]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("the frozen text encoder minilm:"), "{}", stderr(&o));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    let recorded = saved["text_encoder"].as_str().unwrap().to_owned();
+    let absolute = encoder.canonicalize().unwrap();
+    assert_eq!(recorded, format!("minilm:{}", absolute.display()), "the recorded path is absolute");
+    assert_eq!(saved["model"]["denoiser"]["text_dim"], 16, "the fixture encoder's width");
+    assert!(run.join("model.mpk").is_file() && !run.join("vocabulary.json").exists());
+
+    // --resume keeps the recorded encoder (and refuses to be given another).
+    let o = train(&["--resume", "--text-encoder", "builtin"]);
+    assert!(!o.status.success() && stderr(&o).contains("--text-encoder"), "{}", stderr(&o));
+    let o = train(&["--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let out = tmp.path().join("gen");
+    let o = m2dm(&[
+        "generate",
+        "--model",
+        s(&run),
+        "--text",
+        "somebody paces onward",
+        "--length",
+        "8",
+        "--steps",
+        "3",
+        "--no-render",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let params: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("params.json")).unwrap()).unwrap();
+    assert_eq!(params["text_encoder"], recorded);
+    assert_eq!(npy::read_f32(&out.join("features.npy")).unwrap().shape, vec![8, 263]);
+}

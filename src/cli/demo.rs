@@ -367,6 +367,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             priority: if resume { None } else { priority },
             out: run.to_path_buf(),
             config: None,
+            text_encoder: None,
             preset: Preset::Tiny,
             steps: (!resume).then_some(plan.diffusion_steps),
             seed: (!resume).then_some(plan.seed),
@@ -431,6 +432,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         truncation: 1.0,
         generated: true,
         random_tokens: true,
+        paraphrases: None,
         seed: plan.seed,
     };
     let runs = [("linear".to_owned(), linear.clone()), ("static".to_owned(), static_run.clone())];

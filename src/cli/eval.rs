@@ -18,8 +18,13 @@
 //!
 //! The diffusion models and their VQ-VAEs are loaded with `m2dm_diffusion::train::load_run` and
 //! `m2dm_vq::train::load_run` (as `m2dm generate` does), so that whole batches are sampled and decoded at once.
+//!
+//! With `--paraphrases FILE` (a JSON object from test captions to rewordings), the generated rows are sampled from
+//! the rewording of each drawn caption and scored against the original: R-Precision then measures how well a
+//! model's text encoder carries wording it never saw in training, while the evaluator reads the captions it knows.
 //! [`evaluate`] is the protocol as a function; `m2dm demo` calls it with its two diffusion runs.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -88,9 +93,27 @@ pub struct EvalArgs {
     /// Also score motions decoded from uniformly random tokens (row `random_tokens`).
     #[arg(long)]
     pub random_tokens: bool,
+    /// A JSON object mapping test captions to paraphrases: the generated rows are sampled from the paraphrase of
+    /// each drawn caption and scored against the caption itself. Every drawn caption needs one.
+    #[arg(long, value_name = "FILE")]
+    pub paraphrases: Option<PathBuf>,
     /// Seed of the crops, captions, sampling and metric draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+/// Reads a `--paraphrases` file: a JSON object from captions to non-empty paraphrases.
+fn read_paraphrases(path: &Path) -> anyhow::Result<HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let map: HashMap<String, String> = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a JSON object from captions to paraphrases (strings)", path.display()))?;
+    if map.is_empty() {
+        bail!("{} holds no paraphrase", path.display());
+    }
+    if let Some((caption, _)) = map.iter().find(|(_, p)| p.trim().is_empty()) {
+        bail!("{}: the paraphrase of {caption:?} is empty", path.display());
+    }
+    Ok(map)
 }
 
 fn positive(s: &str) -> Result<usize, String> {
@@ -126,8 +149,23 @@ pub struct EvalOptions {
     pub generated: bool,
     /// Score the `random_tokens` row.
     pub random_tokens: bool,
+    /// Test captions to the paraphrases the generated rows are sampled from (`None`: the captions themselves).
+    pub paraphrases: Option<HashMap<String, String>>,
     /// Seed of every draw.
     pub seed: u64,
+}
+
+impl EvalOptions {
+    /// What the generated rows are sampled from for the drawn captions `texts`.
+    fn prompts<'a>(&'a self, texts: &[&'a str]) -> anyhow::Result<Vec<&'a str>> {
+        let Some(map) = &self.paraphrases else { return Ok(texts.to_vec()) };
+        texts
+            .iter()
+            .map(|t| {
+                map.get(*t).map(String::as_str).with_context(|| format!("--paraphrases has no paraphrase of {t:?}"))
+            })
+            .collect()
+    }
 }
 
 /// Which motions a row scores.
@@ -193,6 +231,8 @@ pub struct Settings {
     pub lengths: &'static str,
     /// Seed.
     pub seed: u64,
+    /// Whether the generated rows were sampled from `--paraphrases` of the captions.
+    pub paraphrased: bool,
     /// Backend.
     pub backend: &'static str,
 }
@@ -342,6 +382,7 @@ fn pass(
     batches: usize,
     sources: &[Source],
     sample_config: &SampleConfig,
+    options: &EvalOptions,
     progress: &mut dyn Progress,
     done: &mut u64,
 ) -> anyhow::Result<Pass> {
@@ -363,7 +404,7 @@ fn pass(
                 Source::Reconstruction => reconstruct(models.vq(), &real)?,
                 Source::Generated(g) => {
                     let config = SampleConfig { seed: batch_seed, ..sample_config.clone() };
-                    generate(&models.generators[g], &texts, &batch.lengths, &config)?
+                    generate(&models.generators[g], &options.prompts(&texts)?, &batch.lengths, &config)?
                 }
                 Source::RandomTokens => random_tokens(models.vq(), &batch.lengths, batch_seed ^ 0x7a9d_0c3e)?,
             };
@@ -410,6 +451,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         truncation: args.truncation,
         generated: !args.no_generated,
         random_tokens: args.random_tokens,
+        paraphrases: args.paraphrases.as_deref().map(read_paraphrases).transpose()?,
         seed: args.seed,
     };
     let report = evaluate(&runs, &args.evaluator, &args.data, &options)?;
@@ -511,10 +553,19 @@ pub fn evaluate(
     for r in 0..options.replications {
         let rep_seed = options.seed.wrapping_add(r as u64 * 1_000_003);
         let sample_cfg = SampleConfig { seed: rep_seed.wrapping_mul(31).wrapping_add(7), ..sample_config.clone() };
-        let p = pass(&models, &data, rep_seed, batches, &sources, &sample_cfg, &mut bar, &mut done)?;
+        let p = pass(&models, &data, rep_seed, batches, &sources, &sample_cfg, options, &mut bar, &mut done)?;
         // The ground-truth pass FID compares with: other crops and captions of the same test motions.
-        let gt =
-            pass(&models, &data, rep_seed ^ 0x5eed_0f67, batches, &[Source::Real], &sample_cfg, &mut bar, &mut done)?;
+        let gt = pass(
+            &models,
+            &data,
+            rep_seed ^ 0x5eed_0f67,
+            batches,
+            &[Source::Real],
+            &sample_cfg,
+            options,
+            &mut bar,
+            &mut done,
+        )?;
         let gt_emb = Embeddings::new(&gt.rows[0], dim)?;
         let text = Embeddings::new(&p.text, dim)?;
         let mut row_scores = vec![ReplicationScores::default(); rows];
@@ -536,7 +587,7 @@ pub fn evaluate(
                     let it = &data.items()[item];
                     let caption = &it.captions[random_index(&mut rng, it.captions.len())];
                     let frames = (it.len() / 4 * 4).clamp(4, max_frames);
-                    let texts = vec![caption.text.as_str(); options.mm_repeats];
+                    let texts = vec![options.prompts(&[caption.text.as_str()])?[0]; options.mm_repeats];
                     let lengths = vec![frames; options.mm_repeats];
                     let cfg =
                         SampleConfig { seed: sample_cfg.seed.wrapping_add(1_000_000 + j as u64), ..sample_cfg.clone() };
@@ -618,6 +669,7 @@ pub fn evaluate(
             truncation: options.truncation,
             lengths: "the test motions' (frames / 4 tokens)",
             seed: options.seed,
+            paraphrased: options.paraphrases.is_some(),
             backend: backend::NAME,
         },
         rows: rows_of(&scores),

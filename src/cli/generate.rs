@@ -95,6 +95,8 @@ struct Params<'a> {
     length_frames: Option<usize>,
     frames: usize,
     schedule: &'static str,
+    /// The text encoder the model conditions on (`builtin`, `clip:DIR`, `minilm:DIR`).
+    text_encoder: &'a str,
     model: &'a str,
     backend: &'static str,
 }
@@ -258,6 +260,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     for (i, sampled) in samples.iter().enumerate() {
         let dir = if args.count == 1 { args.out.clone() } else { args.out.join(format!("{i:03}")) };
         let model = generator.model_dir.display().to_string();
+        let text_encoder = generator.diffusion.config.text_encoder.to_string();
         let params = Params {
             text: &args.text,
             seed: args.seed + i as u64,
@@ -269,6 +272,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
             length_frames: args.length,
             frames: 0,
             schedule: generator.schedule_name(),
+            text_encoder: &text_encoder,
             model: &model,
             backend: backend::NAME,
         };

@@ -1,7 +1,8 @@
 //! `m2dm train diffusion`: the text-conditioned discrete diffusion model on the tokens of a VQ-VAE run.
 //!
 //! The diffusion run is made self-contained: the VQ-VAE it decodes with (config, weights, Mean/Std) is copied into
-//! `RUN/vq/`, so `m2dm generate --model RUN` needs nothing else.
+//! `RUN/vq/`, so `m2dm generate --model RUN` needs nothing else, except a pretrained text encoder
+//! (`--text-encoder clip:DIR|minilm:DIR`), which stays where it is: the run records its absolute path.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -10,9 +11,10 @@ use anyhow::{Context, bail};
 use clap::Args;
 use m2dm_core::dataset::Split;
 use m2dm_core::run::RunDir;
+use m2dm_core::text::TextEncoderChoice;
 use m2dm_core::tokens::{TokenFile, token_path};
 use m2dm_diffusion::data::TokenDataset;
-use m2dm_diffusion::train::{DiffusionTrainConfig, train};
+use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
 use serde::Deserialize;
 
 use crate::backend::{self, Backend, TrainBackend};
@@ -40,6 +42,12 @@ pub struct TrainDiffusionArgs {
     /// A JSON training config (print a complete one with --print-config). Missing fields take the tiny preset's.
     #[arg(long, conflicts_with = "resume")]
     pub config: Option<PathBuf>,
+    /// The text encoder: builtin (a word encoder trained with the denoiser), clip:DIR (CLIP's text tower, as the
+    /// paper) or minilm:DIR (a sentence-transformers BERT such as all-MiniLM-L6-v2), from a HuggingFace-format
+    /// directory. Pretrained encoders are frozen; each caption is encoded once before training. Default: the
+    /// config's `text_encoder` (builtin).
+    #[arg(long, value_name = "ENCODER", conflicts_with = "resume")]
+    pub text_encoder: Option<TextEncoderChoice>,
     /// Preset used when no --config is given.
     #[arg(long, value_enum, default_value = "tiny", conflicts_with = "resume")]
     pub preset: Preset,
@@ -168,15 +176,30 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
     let train_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Train)?, codebook_size)?;
     let val_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Val)?, codebook_size)?;
 
-    let (config, run, vocabulary, priorities) = if args.resume {
+    let (config, run, text, priorities) = if args.resume {
         let run = RunDir::resume(&args.out)?;
         let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
-        let vocabulary = trained.model.text.vocabulary().clone();
-        (trained.config, run, vocabulary, trained.priorities)
+        (trained.config.clone(), run, trained.conditioning(), trained.priorities)
     } else {
         let priorities = args.priority.as_deref().map(|p| read_priorities(p, codebook_size)).transpose()?;
-        let (config, vocabulary) = base_config(args)?.for_data(&train_data);
+        let mut base = base_config(args)?;
+        if let Some(choice) = &args.text_encoder {
+            base.text_encoder = choice.clone();
+        }
+        let (config, text) = match base.text_encoder.canonicalize()? {
+            TextEncoderChoice::Builtin => {
+                let (config, vocabulary) = base.for_data(&train_data);
+                (config, TextConditioning::Words(vocabulary))
+            }
+            choice => {
+                let frozen = choice
+                    .load::<Backend>(&backend::device())?
+                    .with_context(|| format!("cannot load the text encoder {choice}"))?;
+                let dim = m2dm_core::text::TextEncoder::<Backend>::dim(&frozen);
+                (base.for_frozen_text(&train_data, choice, dim), TextConditioning::Frozen(frozen))
+            }
+        };
         config.validate().context("invalid diffusion training config")?;
         if args.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
@@ -184,13 +207,16 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
         }
         let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
         copy_vq(&args.vq, &args.out)?;
-        (config, run, vocabulary, priorities)
+        (config, run, text, priorities)
+    };
+    let text_encoder = match &text {
+        TextConditioning::Words(vocabulary) => format!("the built-in text encoder ({} words)", vocabulary.len()),
+        TextConditioning::Frozen(frozen) => format!("the frozen text encoder {}", frozen.name()),
     };
     eprintln!(
-        "training the diffusion model on {} sequences ({} validation), {} words, {} codes, {} schedule, with the {} backend; run: {}",
+        "training the diffusion model on {} sequences ({} validation), {text_encoder}, {} codes, {} schedule, with the {} backend; run: {}",
         train_data.len(),
         val_data.len(),
-        vocabulary.len(),
         codebook_size,
         if priorities.is_some() { "per-code" } else { "uniform" },
         backend::NAME,
@@ -200,7 +226,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
     let summary = train::<TrainBackend>(
         &config,
         &run,
-        &vocabulary,
+        &text,
         priorities.as_deref(),
         &train_data,
         Some(&val_data),

@@ -9,7 +9,10 @@ use burn::tensor::{Int, Tensor, TensorData, Tolerance};
 use burn_store::ModuleSnapshot;
 use m2dm_core::Error;
 use m2dm_core::text::tokenizer::{CLIP_CONTEXT, CLIP_END_ID, CLIP_START_ID};
-use m2dm_core::text::{BertConfig, BertTextEncoder, ClipTextConfig, ClipTextEncoder, TextEncoder, TextTokenizer};
+use m2dm_core::text::{
+    BertConfig, BertTextEncoder, ClipTextConfig, ClipTextEncoder, PretrainedText, TextEncoder, TextEncoderChoice,
+    TextTokenizer,
+};
 
 type TestBackend = burn::backend::NdArray<f32>;
 
@@ -306,4 +309,31 @@ fn minilm_real_weights_match_sentence_transformers() {
     let texts: Vec<&str> = captions.iter().map(String::as_str).collect();
     let features = encoder.encode(&texts, &device).unwrap();
     features.pooled.into_data().assert_approx_eq::<f32>(&npy("minilm/embeddings.npy"), Tolerance::absolute(TOL));
+}
+
+/// `--text-encoder minilm:DIR` loads the sentence-transformers directory behind a caption cache that gives the
+/// encoder's own features, and the choice's spelling is absolute after canonicalising.
+#[test]
+fn a_text_encoder_choice_loads_its_frozen_encoder() {
+    let device = Default::default();
+    let dir = fixture("minilm_tiny");
+    let choice: TextEncoderChoice = format!("minilm:{}", dir.display()).parse().unwrap();
+    let choice = choice.canonicalize().unwrap();
+    assert!(
+        matches!(&choice, TextEncoderChoice::Pretrained { kind: PretrainedText::MiniLm, path } if path.is_absolute())
+    );
+    let frozen = choice.load::<TestBackend>(&device).unwrap().unwrap();
+    assert_eq!(frozen.name(), choice.to_string());
+    let direct = BertTextEncoder::<TestBackend>::from_pretrained(&dir, &device).unwrap();
+    assert!(direct.model().normalize(), "modules.json asks for the Normalize module");
+    let captions = ["a person walks forward", "someone strolls ahead slowly", "a man waves"];
+    let want = direct.encode(&captions, &device).unwrap();
+    let got = TextEncoder::<TestBackend>::encode(&frozen, &captions, &device).unwrap();
+    assert_eq!(frozen.cached(), 3);
+    got.tokens.into_data().assert_approx_eq::<f32>(&want.tokens.into_data(), Tolerance::absolute(1e-6));
+    got.pooled.into_data().assert_approx_eq::<f32>(&want.pooled.into_data(), Tolerance::absolute(1e-6));
+    assert!(TextEncoderChoice::Builtin.load::<TestBackend>(&device).unwrap().is_none());
+    let missing: TextEncoderChoice = "clip:/no/such/clip".parse().unwrap();
+    let err = missing.load::<TestBackend>(&device).unwrap_err();
+    assert!(err.to_string().contains("/no/such/clip"), "{err}");
 }

@@ -27,7 +27,7 @@ use serde::Serialize;
 use crate::Error;
 use crate::data::{TokenDataset, TokenExample};
 use crate::loss::diffusion_loss;
-use crate::model::{Denoise, TextToTokens};
+use crate::model::{Denoise, DiffusionModel, TextToTokens};
 use crate::process::{LogSchedule, q_sample};
 use crate::sample::{SampleConfig, SampleRequest, sample};
 use crate::train::{DiffusionTrainConfig, TrainedDiffusion, step_batch};
@@ -114,7 +114,7 @@ pub fn untrained<B: Backend>(
     let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), device);
     model.log_x0(x_t, t, &text, drop).into_data();
     B::sync(device)?;
-    Ok(TrainedDiffusion { config, model, schedule, priorities: None })
+    Ok(TrainedDiffusion { config, model: DiffusionModel::Words(model), schedule, priorities: None })
 }
 
 /// Trainable parameters of a text-to-token model, by part.

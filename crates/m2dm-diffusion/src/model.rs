@@ -1,14 +1,16 @@
-//! The text-to-token model: a text encoder and the denoiser, trained together.
+//! The text-to-token models: a text encoder and the denoiser.
 //!
-//! [`TextToTokens`] pairs the built-in word encoder ([`WordEncoder`]) with the [`Denoiser`]. The sampler and the
-//! training loop see it through [`Denoise`], so a model with a frozen pretrained text encoder (CLIP, issue 8), or
-//! a test oracle, can stand in.
+//! [`TextToTokens`] pairs the built-in word encoder ([`WordEncoder`]) with the [`Denoiser`], trained together.
+//! [`FrozenTextToTokens`] conditions the denoiser on a frozen pretrained encoder (CLIP, MiniLM) through a
+//! per-caption cache ([`FrozenTextEncoder`]): only the denoiser is trained and saved. [`DiffusionModel`] is either,
+//! as a run loads it. The sampler and the training loop see them through [`Denoise`], so a test oracle can stand
+//! in too.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor};
-use m2dm_core::text::{TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
+use m2dm_core::text::{FrozenTextEncoder, TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
 
 use crate::Error;
 use crate::denoiser::{Denoiser, DenoiserConfig, DenoiserContext};
@@ -136,6 +138,122 @@ impl<B: Backend> Denoise<B> for TextToTokens<B> {
         context: &DenoiserContext<B>,
     ) -> Tensor<B, 3> {
         self.denoiser.forward_with_context(x_t, t, context)
+    }
+}
+
+/// The denoiser conditioned on a frozen pretrained text encoder: only the denoiser has parameters (its record is
+/// the [`Denoiser`]'s, under `denoiser`); the encoder's features come from a per-caption cache.
+#[derive(Module, Debug)]
+pub struct FrozenTextToTokens<B: Backend> {
+    /// The denoiser.
+    pub denoiser: Denoiser<B>,
+    /// The frozen encoder and its cache (not a parameter, not saved).
+    #[module(skip)]
+    pub text: FrozenTextEncoder,
+}
+
+impl<B: Backend> FrozenTextToTokens<B> {
+    /// A model with a fresh denoiser conditioned on `text`.
+    ///
+    /// # Errors
+    ///
+    /// What [`DenoiserConfig::validate`] reports, and [`Error::Model`] when the denoiser's `text_dim` is not the
+    /// encoder's width.
+    pub fn new(
+        denoiser: &DenoiserConfig,
+        text: FrozenTextEncoder,
+        device: &B::Device,
+    ) -> Result<FrozenTextToTokens<B>, Error> {
+        let dim = TextEncoder::<B>::dim(&text);
+        if denoiser.text_dim != dim {
+            return Err(Error::Model(format!(
+                "the denoiser's text_dim ({}) differs from the width of {} ({dim})",
+                denoiser.text_dim,
+                text.name()
+            )));
+        }
+        Ok(FrozenTextToTokens { denoiser: denoiser.try_init(device)?, text })
+    }
+}
+
+impl<B: Backend> Denoise<B> for FrozenTextToTokens<B> {
+    type Context = DenoiserContext<B>;
+
+    fn num_codes(&self) -> usize {
+        self.denoiser.num_codes()
+    }
+
+    fn max_tokens(&self) -> usize {
+        self.denoiser.max_tokens()
+    }
+
+    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+        Ok(self.text.encode(texts, device)?)
+    }
+
+    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
+        self.denoiser.context(text, drop_text)
+    }
+
+    fn log_x0_with_context(
+        &self,
+        x_t: Tensor<B, 2, Int>,
+        t: Tensor<B, 1, Int>,
+        context: &DenoiserContext<B>,
+    ) -> Tensor<B, 3> {
+        self.denoiser.forward_with_context(x_t, t, context)
+    }
+}
+
+/// A trained text-to-token model of either kind, as [`load_run`](crate::train::load_run) gives it.
+#[derive(Debug)]
+#[allow(clippy::large_enum_variant)] // One per loaded run; boxing would buy nothing.
+pub enum DiffusionModel<B: Backend> {
+    /// The built-in word encoder and the denoiser.
+    Words(TextToTokens<B>),
+    /// A frozen pretrained encoder and the denoiser.
+    Frozen(FrozenTextToTokens<B>),
+}
+
+impl<B: Backend> DiffusionModel<B> {
+    /// The denoiser.
+    pub fn denoiser(&self) -> &Denoiser<B> {
+        match self {
+            DiffusionModel::Words(m) => &m.denoiser,
+            DiffusionModel::Frozen(m) => &m.denoiser,
+        }
+    }
+}
+
+impl<B: Backend> Denoise<B> for DiffusionModel<B> {
+    type Context = DenoiserContext<B>;
+
+    fn num_codes(&self) -> usize {
+        self.denoiser().num_codes()
+    }
+
+    fn max_tokens(&self) -> usize {
+        self.denoiser().max_tokens()
+    }
+
+    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+        match self {
+            DiffusionModel::Words(m) => m.encode_text(texts, device),
+            DiffusionModel::Frozen(m) => m.encode_text(texts, device),
+        }
+    }
+
+    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
+        self.denoiser().context(text, drop_text)
+    }
+
+    fn log_x0_with_context(
+        &self,
+        x_t: Tensor<B, 2, Int>,
+        t: Tensor<B, 1, Int>,
+        context: &DenoiserContext<B>,
+    ) -> Tensor<B, 3> {
+        self.denoiser().forward_with_context(x_t, t, context)
     }
 }
 

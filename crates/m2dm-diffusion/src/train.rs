@@ -11,9 +11,13 @@
 //! ChaCha stream seeded by the run's seed and the step, and the backend RNG (dropout) is reseeded the same way, so
 //! a resumed run gives the same model as an uninterrupted one.
 //!
-//! A run directory holds `config.json` (with the model sizes filled in from the data), `vocabulary.json`, an
-//! optional `priorities.json` (the per-code scores the schedule was built from), the JSONL log, checkpoints, and
-//! the final `model.mpk`.
+//! The text encoder is the built-in word encoder, trained with the denoiser ([`TextToTokens`]), or a frozen
+//! pretrained one ([`FrozenTextToTokens`]) whose features are computed once per distinct caption of the training
+//! and validation data before the first step ([`FrozenTextEncoder::precompute`]).
+//!
+//! A run directory holds `config.json` (with the model sizes filled in from the data, and the text encoder in
+//! `text_encoder`), `vocabulary.json` (the built-in encoder's), an optional `priorities.json` (the per-code scores
+//! the schedule was built from), the JSONL log, checkpoints, and the final `model.mpk`.
 
 use std::path::Path;
 use std::time::Instant;
@@ -25,7 +29,7 @@ use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
 use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
-use m2dm_core::text::{Vocabulary, WordEncoderConfig};
+use m2dm_core::text::{FrozenTextEncoder, TextEncoder, TextEncoderChoice, Vocabulary, WordEncoderConfig};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,13 +39,13 @@ use crate::Error;
 use crate::data::TokenDataset;
 use crate::denoiser::DenoiserConfig;
 use crate::loss::diffusion_loss;
-use crate::model::{Denoise, TextToTokens, TextToTokensConfig};
+use crate::model::{Denoise, DiffusionModel, FrozenTextToTokens, TextToTokens, TextToTokensConfig};
 use crate::process::{LogSchedule, q_sample};
 use crate::schedule::{DEFAULT_WARP_LAMBDA, PerCodeSchedule, ScheduleConfig};
 
 /// The final model of a run.
 pub const MODEL_FILE: &str = "model.mpk";
-/// The vocabulary of the run's word encoder.
+/// The vocabulary of the run's word encoder (runs with the built-in text encoder).
 pub const VOCABULARY_FILE: &str = "vocabulary.json";
 /// The per-code priority scores the run's schedule uses (absent: the uniform base schedule).
 pub const PRIORITIES_FILE: &str = "priorities.json";
@@ -55,8 +59,12 @@ const CKPT_OPTIM: &str = "optim.mpk";
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DiffusionTrainConfig {
-    /// The model.
+    /// The model. With a pretrained `text_encoder`, `model.text` (the built-in encoder) is unused and
+    /// `model.denoiser.text_dim` is the pretrained encoder's width.
     pub model: TextToTokensConfig,
+    /// The text encoder: `builtin` (trained with the denoiser), `clip:DIR` or `minilm:DIR` (frozen; the run
+    /// records the directory, which generation loads it from).
+    pub text_encoder: TextEncoderChoice,
     /// The base noise schedule.
     pub schedule: ScheduleConfig,
     /// Warp strength λ of the per-code schedules (DESIGN.md §5); unused without priorities.
@@ -103,6 +111,7 @@ impl DiffusionTrainConfig {
         let denoiser = DenoiserConfig::tiny(0, text.dim);
         Self {
             model: TextToTokensConfig::new(text, denoiser),
+            text_encoder: TextEncoderChoice::Builtin,
             schedule: ScheduleConfig::new(),
             warp_lambda: DEFAULT_WARP_LAMBDA,
             aux_weight: 0.1,
@@ -138,12 +147,22 @@ impl DiffusionTrainConfig {
         }
     }
 
-    /// This config with the sizes of `data` filled in, and the vocabulary of its captions.
+    /// This config with the sizes of `data` filled in, and the vocabulary of its captions (for the built-in text
+    /// encoder).
     pub fn for_data(mut self, data: &TokenDataset) -> (Self, Vocabulary) {
         let vocabulary = Vocabulary::build(data.captions(), self.min_word_count);
         self.model.text.vocab_size = vocabulary.len();
         self.model.denoiser.num_codes = data.num_codes();
         (self, vocabulary)
+    }
+
+    /// This config conditioned on the frozen encoder `choice` of width `text_dim`, with the codebook size of
+    /// `data` filled in.
+    pub fn for_frozen_text(mut self, data: &TokenDataset, choice: TextEncoderChoice, text_dim: usize) -> Self {
+        self.text_encoder = choice;
+        self.model.denoiser.num_codes = data.num_codes();
+        self.model.denoiser.text_dim = text_dim;
+        self
     }
 
     /// Checks the fields.
@@ -155,13 +174,18 @@ impl DiffusionTrainConfig {
         let bad = |field: &'static str, value: String, reason: &str| {
             Err(Error::InvalidTrainConfig { field, reason: format!("= {value} {reason}") })
         };
-        self.model.validate()?;
         self.schedule.validate()?;
         if self.model.denoiser.num_codes == 0 {
             return bad("model.denoiser.num_codes", "0".into(), "must be the codebook size (see for_data)");
         }
-        if self.model.text.vocab_size < 2 {
-            return bad("model.text.vocab_size", self.model.text.vocab_size.to_string(), "must hold <pad> and <unk>");
+        if self.text_encoder == TextEncoderChoice::Builtin {
+            self.model.validate()?;
+            if self.model.text.vocab_size < 2 {
+                let size = self.model.text.vocab_size.to_string();
+                return bad("model.text.vocab_size", size, "must hold <pad> and <unk>");
+            }
+        } else {
+            self.model.denoiser.validate()?;
         }
         if self.batch_size == 0 {
             return bad("batch_size", "0".into(), "must be at least 1");
@@ -356,12 +380,23 @@ pub fn validate<B: Backend, M: Denoise<B>>(
     })
 }
 
+/// What a run conditions its denoiser on.
+#[derive(Clone, Debug)]
+pub enum TextConditioning {
+    /// The built-in word encoder with this vocabulary (saved in the run), trained with the denoiser.
+    Words(Vocabulary),
+    /// A frozen pretrained encoder (the one `config.text_encoder` names).
+    Frozen(FrozenTextEncoder),
+}
+
 /// Train (or resume) a text-to-token model in `run`.
 ///
-/// `run` must have been created with `config` (filled in by [`DiffusionTrainConfig::for_data`]); when it holds a
-/// checkpoint, training resumes from it. `vocabulary` is the word encoder's (saved in the run), `priorities` the
-/// per-code scores of the schedule (saved in the run; `None`: the uniform base schedule). `stop_after` ends the
-/// call early, after that many steps in total, with a checkpoint.
+/// `run` must have been created with `config` (filled in by [`DiffusionTrainConfig::for_data`] or
+/// [`for_frozen_text`](DiffusionTrainConfig::for_frozen_text)); when it holds a checkpoint, training resumes from
+/// it. `text` is the text encoder: the word encoder's vocabulary (saved in the run) or the frozen encoder, which
+/// first encodes every distinct caption of the data. `priorities` are the per-code scores of the schedule (saved in
+/// the run; `None`: the uniform base schedule). `stop_after` ends the call early, after that many steps in total,
+/// with a checkpoint.
 ///
 /// # Errors
 ///
@@ -370,7 +405,7 @@ pub fn validate<B: Backend, M: Denoise<B>>(
 pub fn train<B: AutodiffBackend>(
     config: &DiffusionTrainConfig,
     run: &RunDir,
-    vocabulary: &Vocabulary,
+    text: &TextConditioning,
     priorities: Option<&[f32]>,
     train_data: &TokenDataset,
     val_data: Option<&TokenDataset>,
@@ -380,6 +415,17 @@ pub fn train<B: AutodiffBackend>(
 ) -> Result<TrainSummary, Error> {
     config.validate()?;
     let started = Instant::now();
+    match (text, &config.text_encoder) {
+        (TextConditioning::Words(_), TextEncoderChoice::Builtin) => {}
+        (TextConditioning::Frozen(frozen), TextEncoderChoice::Pretrained { .. })
+            if TextEncoder::<B>::dim(frozen) == config.model.denoiser.text_dim => {}
+        (_, choice) => {
+            return Err(Error::Model(format!(
+                "the run's config asks for the text encoder {choice} (width {}), but the trainer was given another",
+                config.model.denoiser.text_dim
+            )));
+        }
+    }
     let n = config.model.denoiser.max_tokens;
     for (what, data) in [("training", Some(train_data)), ("validation", val_data)] {
         let Some(data) = data else { continue };
@@ -400,18 +446,64 @@ pub fn train<B: AutodiffBackend>(
     let per_code = config.per_code_schedule(priorities)?;
     let schedule = LogSchedule::<B>::new(&per_code, device);
     let val_schedule = val_data.map(|_| LogSchedule::<B::InnerBackend>::new(&per_code, device));
-    vocabulary.save(&run.path().join(VOCABULARY_FILE))?;
     if let Some(scores) = priorities {
         save_json(&run.path().join(PRIORITIES_FILE), &scores)?;
     }
-
+    let data = Data { train: train_data, val: val_data, schedule, val_schedule };
     B::seed(device, config.seed);
-    let mut model: TextToTokens<B> = config.model.init(vocabulary.clone(), device)?;
+    match text {
+        TextConditioning::Words(vocabulary) => {
+            vocabulary.save(&run.path().join(VOCABULARY_FILE))?;
+            let model: TextToTokens<B> = config.model.init(vocabulary.clone(), device)?;
+            train_model(config, run, model, &data, device, progress, stop_after, started)
+        }
+        TextConditioning::Frozen(frozen) => {
+            let captions = train_data.captions().chain(val_data.into_iter().flat_map(TokenDataset::captions));
+            let encoded = frozen.precompute(captions, 64, progress)?;
+            progress.note(&format!(
+                "{}: {encoded} caption(s) encoded, {} cached, in {:.1} s",
+                frozen.name(),
+                frozen.cached(),
+                started.elapsed().as_secs_f64()
+            ));
+            let model = FrozenTextToTokens::<B>::new(&config.model.denoiser, frozen.clone(), device)?;
+            train_model(config, run, model, &data, device, progress, stop_after, started)
+        }
+    }
+}
+
+/// The token data and schedules of a run.
+struct Data<'a, B: AutodiffBackend> {
+    train: &'a TokenDataset,
+    val: Option<&'a TokenDataset>,
+    schedule: LogSchedule<B>,
+    val_schedule: Option<LogSchedule<B::InnerBackend>>,
+}
+
+/// The training loop of [`train`], for either kind of model.
+#[allow(clippy::too_many_arguments)]
+fn train_model<B, M>(
+    config: &DiffusionTrainConfig,
+    run: &RunDir,
+    mut model: M,
+    data: &Data<'_, B>,
+    device: &B::Device,
+    progress: &mut dyn Progress,
+    stop_after: Option<u64>,
+    started: Instant,
+) -> Result<TrainSummary, Error>
+where
+    B: AutodiffBackend,
+    M: AutodiffModule<B> + Denoise<B>,
+    M::InnerModule: Denoise<B::InnerBackend>,
+{
+    let (train_data, val_data, schedule) = (data.train, data.val, &data.schedule);
+    let n = config.model.denoiser.max_tokens;
     let mut optim = AdamConfig::new()
         .with_beta_1(0.9)
         .with_beta_2(0.999)
         .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
-        .init::<B, TextToTokens<B>>();
+        .init::<B, M>();
     let mut step = 0u64;
     if let Some(ckpt) = run.load_checkpoint()? {
         let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
@@ -421,10 +513,10 @@ pub fn train<B: AutodiffBackend>(
         step = ckpt.state.step;
         progress.note(&format!("resuming {} at step {step}", run.path().display()));
     }
-    let save = |model: &TextToTokens<B>, optim: &_, step: u64| {
+    let save = |model: &M, optim: &_, step: u64| {
         let files = [
             (CKPT_MODEL, record_to_bytes::<B, _>(model.clone().into_record())?),
-            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<TextToTokens<B>, B>::to_record(optim))?),
+            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<M, B>::to_record(optim))?),
         ];
         run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files).map_err(Error::from)
     };
@@ -441,11 +533,11 @@ pub fn train<B: AutodiffBackend>(
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0xd1ff, step));
         let indices = batch_indices(train_data.len(), batch_size, config.seed, step);
         let batch = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, device);
-        let x_t = q_sample(&schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
+        let x_t = q_sample(schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
         let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
         let text = model.encode_text(&texts, device)?;
         let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
-        let loss = diffusion_loss(&schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
+        let loss = diffusion_loss(schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
         let lr = warmup.at(step);
         let log_now = (step + 1).is_multiple_of(config.log_every);
         let values = log_now.then(|| {
@@ -478,7 +570,7 @@ pub fn train<B: AutodiffBackend>(
         } else {
             progress.step(step, "");
         }
-        if let (Some(val_data), Some(val_schedule)) = (val_data, &val_schedule)
+        if let (Some(val_data), Some(val_schedule)) = (val_data, &data.val_schedule)
             && (step.is_multiple_of(config.val_every) || step == config.steps)
         {
             let v = validate(&model.valid(), val_schedule, val_data, config, device)?;
@@ -536,7 +628,7 @@ pub struct TrainedDiffusion<B: Backend> {
     /// The training configuration (model sizes, schedule).
     pub config: DiffusionTrainConfig,
     /// The model.
-    pub model: TextToTokens<B>,
+    pub model: DiffusionModel<B>,
     /// The per-code schedule it was trained with.
     pub schedule: PerCodeSchedule,
     /// The priority scores of that schedule, when it has them.
@@ -548,23 +640,32 @@ impl<B: Backend> TrainedDiffusion<B> {
     pub fn log_schedule(&self, device: &B::Device) -> LogSchedule<B> {
         LogSchedule::new(&self.schedule, device)
     }
+
+    /// The text conditioning to resume its training with.
+    pub fn conditioning(&self) -> TextConditioning {
+        match &self.model {
+            DiffusionModel::Words(m) => TextConditioning::Words(m.text.vocabulary().clone()),
+            DiffusionModel::Frozen(m) => TextConditioning::Frozen(m.text.clone()),
+        }
+    }
 }
 
-/// Load the final model of a run (`RUN/model.mpk`), or its last checkpoint when the run is not finished.
+/// Load the final model of a run (`RUN/model.mpk`), or its last checkpoint when the run is not finished, with its
+/// text encoder: the built-in one from `RUN/vocabulary.json`, a pretrained one from the directory the config
+/// records.
 ///
 /// # Errors
 ///
-/// A missing or damaged run, config, vocabulary or model file, named.
+/// A missing or damaged run, config, vocabulary or model file, named; a pretrained encoder that cannot be loaded or
+/// whose width is not the denoiser's.
 pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDiffusion<B>, Error> {
     let run = RunDir::open(path)?;
     let config: DiffusionTrainConfig = run.config()?;
     config.validate()?;
-    let vocabulary = Vocabulary::load(&path.join(VOCABULARY_FILE))?;
     let priorities_path = path.join(PRIORITIES_FILE);
     let priorities: Option<Vec<f32>> =
         if priorities_path.is_file() { Some(read_json(&priorities_path)?) } else { None };
     let schedule = config.per_code_schedule(priorities.as_deref())?;
-    let model: TextToTokens<B> = config.model.init(vocabulary, device)?;
     let final_model = path.join(MODEL_FILE);
     let (bytes, what) = if final_model.is_file() {
         let bytes = std::fs::read(&final_model)
@@ -579,7 +680,26 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDi
         })?;
         (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
     };
-    let model = model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    let frozen = config.text_encoder.load::<B>(device).map_err(|e| {
+        Error::Model(format!(
+            "{} was trained with the text encoder {}, which cannot be loaded: {e}",
+            path.display(),
+            config.text_encoder
+        ))
+    })?;
+    let model = match frozen {
+        None => {
+            let vocabulary = Vocabulary::load(&path.join(VOCABULARY_FILE))?;
+            let model: TextToTokens<B> = config.model.init(vocabulary, device)?;
+            DiffusionModel::Words(model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?))
+        }
+        Some(frozen) => {
+            let model = FrozenTextToTokens::<B>::new(&config.model.denoiser, frozen, device).map_err(|e| {
+                Error::Model(format!("{}: {e} (the text encoder of {})", path.display(), config.text_encoder))
+            })?;
+            DiffusionModel::Frozen(model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?))
+        }
+    };
     Ok(TrainedDiffusion { config, model, schedule, priorities })
 }
 

@@ -9,7 +9,7 @@ use m2dm_core::run::{RunDir, Silent};
 use m2dm_diffusion::data::{TokenDataset, TokenExample};
 use m2dm_diffusion::model::Denoise;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
-use m2dm_diffusion::train::{DiffusionTrainConfig, load_run, train};
+use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
@@ -67,9 +67,10 @@ fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
     let device = Default::default();
     let data = dataset();
     let (config, vocabulary) = config(400).for_data(&data);
+    let text = TextConditioning::Words(vocabulary);
     let dir = tmp("toy");
     let run = RunDir::create(&dir, &serde_json::to_string(&config).unwrap()).unwrap();
-    train::<AB>(&config, &run, &vocabulary, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
     let trained = load_run::<B>(&dir, &device).unwrap();
     let schedule = trained.log_schedule(&device);
 
@@ -128,15 +129,16 @@ fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
     let device = Default::default();
     let data = dataset();
     let (mut config, vocabulary) = config(12).for_data(&data);
+    let text = TextConditioning::Words(vocabulary);
     config.checkpoint_every = 4;
     let whole = tmp("whole");
     let run = RunDir::create(&whole, &serde_json::to_string(&config).unwrap()).unwrap();
-    train::<AB>(&config, &run, &vocabulary, None, &data, None, &device, &mut Silent, None).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, None, &device, &mut Silent, None).unwrap();
     let split = tmp("split");
     let run = RunDir::create(&split, &serde_json::to_string(&config).unwrap()).unwrap();
-    train::<AB>(&config, &run, &vocabulary, None, &data, None, &device, &mut Silent, Some(5)).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, None, &device, &mut Silent, Some(5)).unwrap();
     assert!(!split.join("model.mpk").exists(), "an interrupted run has no final model");
-    train::<AB>(&config, &RunDir::resume(&split).unwrap(), &vocabulary, None, &data, None, &device, &mut Silent, None)
+    train::<AB>(&config, &RunDir::resume(&split).unwrap(), &text, None, &data, None, &device, &mut Silent, None)
         .unwrap();
     // Same weights (the files differ only in burn's random parameter ids): the same predictions.
     let predict = |dir: &std::path::Path| {

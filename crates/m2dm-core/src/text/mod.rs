@@ -8,10 +8,12 @@
 //!
 //! Pretrained, frozen encoders loaded from HuggingFace checkpoints: CLIP's text tower ([`clip`],
 //! [`ClipTextEncoder`]) and BERT with sentence-transformers' mean pooling, as all-MiniLM-L6-v2 ([`bert`],
-//! [`BertTextEncoder`]), with their tokenisers ([`tokenizer`]).
+//! [`BertTextEncoder`]), with their tokenisers ([`tokenizer`]). A diffusion model conditions on them through
+//! [`FrozenTextEncoder`], which computes each caption's features once ([`frozen`]).
 
 pub mod bert;
 pub mod clip;
+pub mod frozen;
 mod hf;
 pub mod tokenizer;
 mod vocabulary;
@@ -21,6 +23,7 @@ use burn::tensor::{Bool, Tensor, backend::Backend};
 
 pub use bert::{BertConfig, BertModel, BertTextEncoder};
 pub use clip::{ClipTextConfig, ClipTextEncoder, ClipTextModel};
+pub use frozen::{CaptionFeatures, FrozenTextEncoder, PretrainedText, TextEncoderChoice};
 pub use tokenizer::{TextTokenizer, TokenBatch};
 pub use vocabulary::{PAD, PAD_ID, UNK, UNK_ID, Vocabulary, split_words};
 pub use word_encoder::{WordEncoder, WordEncoderConfig};

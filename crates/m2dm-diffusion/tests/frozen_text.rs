@@ -1,0 +1,179 @@
+//! The denoiser conditioned on a frozen pretrained encoder (`text_encoder = "minilm:DIR"`): the tiny
+//! sentence-transformers fixture of `scripts/tiny_sentence_encoder.py` (random weights, so only its features'
+//! distinctness matters). It must learn the toy captions as the built-in encoder does (tests/toy.rs), resume to the
+//! same model, record and reload its encoder, and report a missing one by name.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use burn::backend::{Autodiff, NdArray};
+use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::run::{RunDir, Silent};
+use m2dm_core::text::{TextEncoder, TextEncoderChoice};
+use m2dm_diffusion::data::{TokenDataset, TokenExample};
+use m2dm_diffusion::model::{Denoise, DiffusionModel};
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
+use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
+
+type B = NdArray<f32>;
+type AB = Autodiff<B>;
+
+/// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+const CODES: usize = 16;
+const N: usize = 12;
+
+fn toy() -> Vec<(&'static str, Vec<u32>)> {
+    vec![
+        ("a person walks forward", vec![1, 2, 3, 4, 5, 6, 7, 8]),
+        ("someone jumps up and down", vec![9, 9, 10, 11, 10, 11]),
+        ("a man waves his right hand", vec![12, 13, 14, 15, 14, 13, 12, 0, 1, 2]),
+    ]
+}
+
+fn dataset() -> TokenDataset {
+    let items = (0..4)
+        .flat_map(|_| toy())
+        .map(|(caption, tokens)| TokenExample { tokens, captions: vec![caption.to_owned()] })
+        .collect();
+    TokenDataset::new(CODES, items).unwrap()
+}
+
+fn encoder_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/text/minilm_tiny").canonicalize().unwrap()
+}
+
+/// The toy config conditioned on the fixture encoder, and the encoder.
+fn setup(steps: u64) -> (DiffusionTrainConfig, TextConditioning) {
+    let choice: TextEncoderChoice = format!("minilm:{}", encoder_dir().display()).parse().unwrap();
+    let frozen = choice.load::<B>(&Default::default()).unwrap().unwrap();
+    let mut config = DiffusionTrainConfig::tiny();
+    config.model.denoiser.max_tokens = N;
+    config.batch_size = 12;
+    config.steps = steps;
+    config.warmup_steps = 20;
+    config.log_every = 50;
+    config.val_every = 1000;
+    config.checkpoint_every = 1000;
+    config.seed = 3;
+    let config = config.for_frozen_text(&dataset(), choice, TextEncoder::<B>::dim(&frozen));
+    (config, TextConditioning::Frozen(frozen))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("m2dm-frozen-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_encoder() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Default::default();
+    let data = dataset();
+    let (config, text) = setup(400);
+    assert_eq!(config.model.denoiser.text_dim, 16, "the fixture encoder's width");
+    let dir = tmp("toy");
+    let run = RunDir::create(&dir, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
+    assert!(!dir.join("vocabulary.json").exists(), "a frozen encoder has no vocabulary");
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(saved["text_encoder"], format!("minilm:{}", encoder_dir().display()));
+
+    let trained = load_run::<B>(&dir, &device).unwrap();
+    assert!(matches!(trained.model, DiffusionModel::Frozen(_)));
+    let schedule = trained.log_schedule(&device);
+    let requests: Vec<_> = toy().iter().map(|(c, _)| SampleRequest::new(*c)).collect();
+    let out = sample(
+        &trained.model,
+        &schedule,
+        &requests,
+        &SampleConfig { steps: Some(25), seed: 11, ..SampleConfig::default() },
+        &device,
+    )
+    .unwrap();
+    let (mut hits, mut total) = (0, 0);
+    for ((_, want), got) in toy().iter().zip(&out) {
+        let mut want = want.clone();
+        want.resize(N, CODES as u32);
+        hits += want.iter().zip(&got.ids).filter(|(a, b)| a == b).count();
+        total += N;
+    }
+    eprintln!("{hits}/{total} positions reproduced");
+    assert!(hits as f64 >= 0.9 * total as f64, "{hits}/{total} positions reproduced");
+    // A caption the training never saw is encoded by the reloaded encoder.
+    let unseen = sample(
+        &trained.model,
+        &schedule,
+        &[SampleRequest::new("a figure strolls ahead")],
+        &SampleConfig { steps: Some(5), ..SampleConfig::default() },
+        &device,
+    )
+    .unwrap();
+    assert_eq!(unseen[0].ids.len(), N);
+
+    // A run whose encoder directory is gone says which encoder it needs.
+    let config_path = dir.join("config.json");
+    let moved =
+        std::fs::read_to_string(&config_path).unwrap().replace(encoder_dir().to_str().unwrap(), "/no/such/minilm");
+    std::fs::write(&config_path, moved).unwrap();
+    let err = load_run::<B>(&dir, &device).unwrap_err().to_string();
+    assert!(err.contains("/no/such/minilm") && err.contains("trained with the text encoder"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_frozen_run_resumes_to_the_same_model_and_refuses_other_conditioning() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Default::default();
+    let data = dataset();
+    let (mut config, text) = setup(12);
+    config.checkpoint_every = 4;
+    let whole = tmp("whole");
+    let run = RunDir::create(&whole, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, None, &device, &mut Silent, None).unwrap();
+    let split = tmp("split");
+    let run = RunDir::create(&split, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &text, None, &data, None, &device, &mut Silent, Some(5)).unwrap();
+    let resumed = load_run::<B>(&split, &device).unwrap();
+    assert!(matches!(resumed.conditioning(), TextConditioning::Frozen(_)));
+    train::<AB>(
+        &config,
+        &RunDir::resume(&split).unwrap(),
+        &resumed.conditioning(),
+        None,
+        &data,
+        None,
+        &device,
+        &mut Silent,
+        None,
+    )
+    .unwrap();
+    let predict = |dir: &Path| {
+        let trained = load_run::<B>(dir, &device).unwrap();
+        let x_t = Tensor::<B, 2, Int>::from_data(
+            TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
+            &device,
+        );
+        let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
+        let text = trained.model.encode_text(&["a man waves his right hand"], &device).unwrap();
+        let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
+        trained.model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
+    };
+    assert_eq!(predict(&whole), predict(&split));
+
+    // The config asks for MiniLM; built-in conditioning is refused, and the other way round.
+    let other = tmp("other");
+    let run = RunDir::create(&other, &serde_json::to_string(&config).unwrap()).unwrap();
+    let words = TextConditioning::Words(m2dm_core::text::Vocabulary::build(data.captions(), 1));
+    let err = train::<AB>(&config, &run, &words, None, &data, None, &device, &mut Silent, None).unwrap_err();
+    assert!(err.to_string().contains("minilm:"), "{err}");
+    let (builtin, _) = DiffusionTrainConfig::tiny().for_data(&data);
+    let err = train::<AB>(&builtin, &run, &text, None, &data, None, &device, &mut Silent, None).unwrap_err();
+    assert!(err.to_string().contains("builtin"), "{err}");
+    for dir in [whole, split, other] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
