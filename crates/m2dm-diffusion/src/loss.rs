@@ -3,13 +3,16 @@
 //! diffusion_transformer.py`) with 1-based steps `t = 1..=T` (VQ-Diffusion's `t` is ours minus one).
 //!
 //! The network predicts `p_θ(x_0 | x_t)`; the model's reverse step is the [`posterior`] of that prediction, and the
-//! target is the true posterior `q(x_{t−1} | x_t, x_0)` (the [`posterior`] of a one-hot `x_0`). Importance sampling
-//! of `t` (VQ-Diffusion's `Lt_history`) is the trainer's business: [`DiffusionLoss::vlb_per_row`] gives it the
-//! per-row terms.
+//! target is the true posterior `q(x_{t−1} | x_t, x_0)` (the [`posterior`] of a one-hot `x_0`, computed here in
+//! closed form: it takes at most three distinct values per position, so the KL needs of the model's posterior only
+//! its sum of logs and two gathers). Importance sampling of `t` (VQ-Diffusion's `Lt_history`) is the trainer's
+//! business: [`DiffusionLoss::vlb_per_row`] gives it the per-row terms.
+//!
+//! [`posterior`]: crate::process::posterior
 
 use burn::prelude::*;
 
-use crate::process::{LogSchedule, log_one_hot, posterior};
+use crate::process::{LOG_ZERO, LogSchedule, Transition, posterior_parts};
 
 /// The loss of one batch, each a one-element tensor `[1]` (nats per token) except the per-row terms.
 #[derive(Debug, Clone)]
@@ -56,12 +59,23 @@ pub fn diffusion_loss<B: Backend>(
 ) -> DiffusionLoss<B> {
     let [batch, tokens] = x0.dims();
     let transition = schedule.transition(t.clone());
-    let truth = posterior(log_one_hot(x0.clone(), schedule.num_regular()), x_t.clone(), &transition);
-    let model = posterior(log_x0_pred.clone(), x_t, &transition); // [batch, tokens, C]
+    let truth = OneHotPosterior::new(x0.clone(), x_t.clone(), &transition);
+    let model = posterior_parts(log_x0_pred.clone(), x_t.clone(), &transition);
 
-    let kl = (truth.clone().exp() * (truth - model.clone())).sum_dim(2); // [batch, tokens, 1]
+    // KL(q ‖ p_θ) = Σ_j q_j (ln q_j − ln p_j) over the at most three distinct values of q (see OneHotPosterior):
+    // the background categories share one value, so their part needs only Σ_j ln p_j.
     let x0_index = x0.unsqueeze_dim::<3>(2);
-    let decoder_nll = model.gather(2, x0_index.clone()).neg();
+    let xt_index = x_t.clamp_max(schedule.num_regular() as i64 - 1).unsqueeze_dim::<3>(2); // unused for [MASK]
+    let log_sum = model.regular.clone().sum_dim(2); // [batch, tokens, 1]
+    let at_x0 = model.regular.clone().gather(2, x0_index.clone());
+    let at_xt = model.regular.gather(2, xt_index);
+    let q = |log: &Tensor<B, 3>| log.clone().exp();
+    let background = log_sum - at_x0.clone() - at_xt.clone() * truth.distinct_xt.clone();
+    let kl = (truth.at_x0.clone() - at_x0.clone()) * q(&truth.at_x0)
+        + (truth.at_xt.clone() - at_xt) * (q(&truth.at_xt) * truth.distinct_xt.clone())
+        + (truth.at_mask.clone() - model.mask) * q(&truth.at_mask)
+        + (truth.background.clone() * truth.count.clone() - background) * q(&truth.background); // [batch, tokens, 1]
+    let decoder_nll = at_x0.neg();
     let first = t.clone().equal_elem(1).reshape([batch, 1, 1]).expand([batch, tokens, 1]);
     let terms = kl.mask_where(first, decoder_nll); // [batch, tokens, 1]
     let vlb_per_row = terms.clone().mean_dim(1).reshape([batch]);
@@ -71,6 +85,81 @@ pub fn diffusion_loss<B: Backend>(
     let aux = (log_x0_pred.gather(2, x0_index).neg() * weight).mean();
     let total = vlb.clone() + aux.clone().mul_scalar(aux_weight);
     DiffusionLoss { total, vlb, aux, vlb_per_row }
+}
+
+/// The true posterior `q(x_s | x_t, x_0)` of a one-hot `x_0 = k` in closed form ([`posterior`] of
+/// [`log_one_hot`] without the sums over candidates), as logs `[B, N, 1]` of its at most three distinct values.
+/// With `a, b, g` the step's coefficients of category `k` and `A, B, G` its cumulative ones at `s` (module docs
+/// of [`process`](crate::process)), unnormalised:
+///
+/// ```text
+/// x_t = k:         j = k: (a + b)(A + B),   other regular j: b B
+/// x_t = i ≠ k:     j = k: b (A + B),   j = i: (a + b) B,   other regular j: b B
+/// x_t = [MASK]:    j = k: g (A + B),   other regular j: g B,   [MASK]: G
+/// ```
+///
+/// normalised by their sum and clamped to `[LOG_ZERO, 0]` as [`posterior`] is.
+///
+/// [`posterior`]: crate::process::posterior
+/// [`log_one_hot`]: crate::process::log_one_hot
+#[derive(Debug, Clone)]
+struct OneHotPosterior<B: Backend> {
+    /// `ln q(x_s = j)` for each of the `count` regular `j` other than `x_0` and `x_t`.
+    background: Tensor<B, 3>,
+    /// How many regular categories share `background`: `K' − 1`, or `K' − 2` for a regular `x_t ≠ x_0`.
+    count: Tensor<B, 3>,
+    /// `ln q(x_s = x_0)`.
+    at_x0: Tensor<B, 3>,
+    /// `ln q(x_s = x_t)` where `x_t` is regular and not `x_0` (`distinct_xt` 1); meaningless elsewhere.
+    at_xt: Tensor<B, 3>,
+    /// 1 where `x_t` is regular and not `x_0`, 0 elsewhere.
+    distinct_xt: Tensor<B, 3>,
+    /// `ln q(x_s = [MASK])`: `LOG_ZERO` for a regular `x_t`.
+    at_mask: Tensor<B, 3>,
+}
+
+impl<B: Backend> OneHotPosterior<B> {
+    /// For true ids `x0` `[B, N]` (regular), `x_t` `[B, N]` (any category) and the transition `tr` of
+    /// [`LogSchedule::transition`] or [`LogSchedule::jump`].
+    fn new(x0: Tensor<B, 2, Int>, x_t: Tensor<B, 2, Int>, tr: &Transition<B>) -> Self {
+        let [batch, tokens] = x0.dims();
+        let regular = tr.step.alpha.dims()[2];
+        let (step, at_s) = (tr.step.pick(x0.clone()), tr.at_s.pick(x0.clone())); // [batch, tokens, 1] each
+        let is_mask = x_t.clone().equal_elem(regular as i64).unsqueeze_dim::<3>(2);
+        let same = x_t.clone().equal(x0).unsqueeze_dim::<3>(2);
+        let distinct = is_mask.clone().bool_or(same.clone()).bool_not();
+
+        let background =
+            (step.beta.clone() + at_s.beta.clone()).mask_where(is_mask.clone(), step.gamma.clone() + at_s.beta.clone());
+        let at_x0 = (step.beta + at_s.keep.clone())
+            .mask_where(same, step.keep.clone() + at_s.keep.clone())
+            .mask_where(is_mask.clone(), step.gamma + at_s.keep);
+        let at_xt = step.keep + at_s.beta;
+        let at_mask = at_s.gamma;
+        let count = Tensor::full([batch, tokens, 1], (regular - 1) as f32, &x_t.device())
+            .mask_fill(distinct.clone(), (regular - 2) as f32);
+
+        // The normaliser, stably: the terms that are present, less their maximum.
+        let absent = -1.0e4;
+        let terms = [
+            background.clone() + count.clone().log(),
+            at_x0.clone(),
+            at_xt.clone().mask_fill(distinct.clone().bool_not(), absent),
+            at_mask.clone().mask_fill(is_mask.clone().bool_not(), absent),
+        ];
+        let max = terms.iter().skip(1).fold(terms[0].clone(), |m, x| m.max_pair(x.clone()));
+        let total = terms.into_iter().map(|x| (x - max.clone()).exp()).reduce(|a, b| a + b).expect("four terms");
+        let log_z = max + total.log();
+        let normalised = |x: Tensor<B, 3>| (x - log_z.clone()).clamp(LOG_ZERO, 0.0);
+        Self {
+            background: normalised(background),
+            count,
+            at_x0: normalised(at_x0),
+            at_xt: normalised(at_xt),
+            distinct_xt: distinct.float(),
+            at_mask: normalised(at_mask).mask_fill(is_mask.bool_not(), LOG_ZERO),
+        }
+    }
 }
 
 /// The prior term of the bound, `KL(q(x_T | x_0) ‖ q(x_T))` summed over categories and averaged over the positions
@@ -87,6 +176,7 @@ pub fn prior_kl<B: Backend>(schedule: &LogSchedule<B>, x0: Tensor<B, 2, Int>) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::process::{log_one_hot, posterior};
     use crate::{PerCodeSchedule, ScheduleConfig};
     use burn::backend::{Autodiff, NdArray};
     use burn::tensor::activation::log_softmax;
@@ -158,6 +248,82 @@ mod tests {
             }
         }
         assert!((aux - expected / 32.0).abs() < 1e-5, "{aux} vs {}", expected / 32.0);
+    }
+
+    fn floats<B: Backend, const D: usize>(x: Tensor<B, D>) -> Vec<f32> {
+        x.into_data().to_vec().expect("f32")
+    }
+
+    /// Every (x0, x_t) pair of the 6 regular categories and [MASK], at steps 1, 2, 11 and T.
+    fn all_pairs() -> (Tensor<TestBackend, 2, Int>, Tensor<TestBackend, 2, Int>, Tensor<TestBackend, 1, Int>) {
+        let pairs: Vec<(i64, i64)> = (0..6).flat_map(|k| (0..7).map(move |i| (k, i))).collect();
+        let (x0, xt): (Vec<i64>, Vec<i64>) = pairs.into_iter().unzip();
+        let rows = 4;
+        let n = x0.len();
+        (ints(&x0.repeat(rows), [rows, n]), ints(&xt.repeat(rows), [rows, n]), ints(&[1, 2, 11, STEPS as i64], [rows]))
+    }
+
+    #[test]
+    fn the_closed_form_true_posterior_is_the_posterior_of_a_one_hot_x0() {
+        let schedule = schedule::<TestBackend>();
+        let (x0, xt, t) = all_pairs();
+        let [rows, n] = x0.dims();
+        let mut transitions = vec![(schedule.transition(t), rows)];
+        transitions.extend([(100, 0), (20, 13), (5, 4)].map(|(t, s)| (schedule.jump(t.min(STEPS), s), 1)));
+        for (transition, used_rows) in transitions {
+            let (x0, xt) = (x0.clone().narrow(0, 0, used_rows), xt.clone().narrow(0, 0, used_rows));
+            let generic = floats(posterior(log_one_hot(x0.clone(), 6), xt.clone(), &transition));
+            let truth = OneHotPosterior::new(x0.clone(), xt.clone(), &transition);
+            let [background, count, at_x0, at_xt, distinct, at_mask] =
+                [truth.background, truth.count, truth.at_x0, truth.at_xt, truth.distinct_xt, truth.at_mask].map(floats);
+            let (x0, xt) = (floats(x0.float()), floats(xt.float()));
+            for p in 0..used_rows * n {
+                let (k, i) = (x0[p] as usize, xt[p] as usize);
+                let row = &generic[p * 7..(p + 1) * 7];
+                let mut dense = [background[p]; 7];
+                dense[6] = at_mask[p];
+                if distinct[p] == 1.0 {
+                    dense[i] = at_xt[p];
+                }
+                dense[k] = at_x0[p];
+                let expected_count = if i != k && i < 6 { 4.0 } else { 5.0 };
+                assert_eq!((count[p], distinct[p] == 1.0), (expected_count, i != k && i < 6), "position {p}");
+                for j in 0..7 {
+                    let (ours, theirs) = (f64::from(dense[j]).exp(), f64::from(row[j]).exp());
+                    assert!(
+                        (ours - theirs).abs() <= 1e-5 * theirs.max(1e-2),
+                        "x0={k} x_t={i} j={j}: {dense:?} vs {row:?}"
+                    );
+                }
+                let total: f64 = (0..7).map(|j| f64::from(dense[j]).exp()).sum();
+                assert!((total - 1.0).abs() < 1e-5, "x0={k} x_t={i}: {total}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_vlb_equals_the_kl_of_the_generic_posteriors() {
+        let schedule = schedule::<TestBackend>();
+        let (x0, xt, t) = all_pairs();
+        let [rows, n] = x0.dims();
+        for seed in [1, 4] {
+            let raw = Tensor::<TestBackend, 3>::from_data(
+                TensorData::new(logits(rows * n * 6, seed).iter().map(|l| 3.0 * l).collect(), [rows, n, 6]),
+                &Default::default(),
+            );
+            let pred = log_softmax(raw, 2);
+            let loss = diffusion_loss(&schedule, x0.clone(), xt.clone(), t.clone(), pred.clone(), 1.0);
+            let transition = schedule.transition(t.clone());
+            let truth = posterior(log_one_hot(x0.clone(), 6), xt.clone(), &transition);
+            let model = posterior(pred, xt.clone(), &transition);
+            let kl = (truth.clone().exp() * (truth - model)).sum_dim(2).mean_dim(1).reshape([rows]);
+            let (ours, generic) = (floats(loss.vlb_per_row), floats(kl));
+            // Row 0 is t = 1, the decoder NLL; the others are KLs.
+            for row in 1..rows {
+                assert!(generic[row] > 1e-3, "{generic:?}");
+                assert!((ours[row] - generic[row]).abs() <= 1e-5 * generic[row].max(1.0), "{ours:?} vs {generic:?}");
+            }
+        }
     }
 
     #[test]

@@ -1,11 +1,13 @@
 //! The mask-and-replace diffusion process on tensors (M2DM §3.2–3.3): the forward marginal `q(x_t | x_0)`, the
 //! posterior `p(x_s | x_t) = Σ_k q(x_s | x_t, x_0 = k) · p(x_0 = k)`, forward sampling and categorical sampling.
 //!
-//! Everything is computed in log space with logs of zero clamped to [`LOG_ZERO`], as VQ-Diffusion does
+//! Distributions are log-probabilities with logs of zero clamped to [`LOG_ZERO`], as in VQ-Diffusion
 //! (`image_synthesis/modeling/transformers/diffusion_transformer.py`: `q_pred`, `q_pred_one_timestep`,
 //! `q_posterior`), but with one schedule per regular category (DESIGN.md §5): given a candidate `x_0 = k` the chain
 //! runs on category `k`'s coefficients, so the posterior stays a sum over `K'` candidates, O(K') per position. No
-//! `K' × K'` transition matrix is ever built.
+//! `K' × K'` transition matrix is ever built. The posterior's sums over candidates are taken in probability space
+//! (one exponential and one logarithm per entry; see [`posterior_parts`] for why that neither overflows nor loses
+//! the small entries), and the forward sample is drawn in closed form ([`q_sample`]).
 //!
 //! # Layout
 //!
@@ -34,6 +36,7 @@
 //! this is the true posterior `q(x_s | x_t, x_0)`; at `s = 0` it is `p(x_0)` itself.
 
 use burn::prelude::*;
+use burn::tensor::IndexingUpdateOp;
 
 use crate::{Coefficients, PerCodeSchedule};
 
@@ -117,6 +120,33 @@ impl<B: Backend> LogCoefficients<B> {
             keep: upload(&|c| c.alpha + c.beta),
         }
     }
+}
+
+impl<B: Backend> LogCoefficients<B> {
+    /// The coefficients of category `ids[b, n]` at each position, `[B, N, 1]` each: a gather from the `[B or 1, 1,
+    /// K']` coefficients (row `b`, or the one row), for formulas that need a position's own category only.
+    ///
+    /// # Shapes
+    ///
+    /// - `ids`: `[batch, tokens]`, regular ids (`< K'`; not checked)
+    /// - output: `[batch, tokens, 1]` each
+    pub fn pick(&self, ids: Tensor<B, 2, Int>) -> Self {
+        let pick = |x: &Tensor<B, 3>| pick(x, ids.clone());
+        Self { alpha: pick(&self.alpha), beta: pick(&self.beta), gamma: pick(&self.gamma), keep: pick(&self.keep) }
+    }
+}
+
+/// `x[b or 0, 0, ids[b, n]]` `[B, N, 1]` of coefficients `x` `[B or 1, 1, K']` (see [`LogCoefficients::pick`]).
+fn pick<B: Backend>(x: &Tensor<B, 3>, ids: Tensor<B, 2, Int>) -> Tensor<B, 3> {
+    let [batch, tokens] = ids.dims();
+    let [rows, _, regular] = x.dims();
+    let index = if rows == 1 {
+        ids
+    } else {
+        let row_start = Tensor::<B, 1, Int>::arange(0..rows as i64, &ids.device()).mul_scalar(regular as i64);
+        row_start.reshape([rows, 1]).expand([batch, tokens]) + ids
+    };
+    x.clone().reshape([rows * regular]).select(0, index.reshape([batch * tokens])).reshape([batch, tokens, 1])
 }
 
 /// Everything the posterior needs for one transition `s ← t` (`s < t`), per regular category `k` and broadcastable
@@ -289,18 +319,30 @@ impl<B: Backend> LogSchedule<B> {
     /// - output: `[batch, tokens, K + 2]`
     pub fn q_xt_given_x0(&self, x0: Tensor<B, 2, Int>, t: Tensor<B, 1, Int>) -> Tensor<B, 3> {
         let [batch, tokens] = x0.dims();
+        let at = self.cumulative_at(x0.clone(), t); // [batch, tokens, 1] each
+        // ln β̄ everywhere, raised to ln(ᾱ + β̄) at x_0 (one scatter; the sum rounds to about 1e-6 of ln β̄).
+        let own = at.keep - at.beta.clone();
+        let regular_part = at.beta.expand([batch, tokens, self.num_regular()]).scatter(
+            2,
+            x0.unsqueeze_dim::<3>(2),
+            own,
+            IndexingUpdateOp::Add,
+        ); // [batch, tokens, K']
+        Tensor::cat(vec![regular_part, at.gamma], 2)
+    }
+
+    /// The cumulative coefficients at `t` `[B]` of each position's own category `x0` `[B, N]`, `[B, N, 1]` each.
+    fn cumulative_at(&self, x0: Tensor<B, 2, Int>, t: Tensor<B, 1, Int>) -> LogCoefficients<B> {
+        let [batch, tokens] = x0.dims();
         let (regular, rows) = (self.num_regular(), self.steps() + 1);
         // Flat index t·K' + x0 into the [T + 1, K'] tables, one per position.
         let row_start = t.mul_scalar(regular as i64).reshape([batch, 1]).expand([batch, tokens]);
-        let index = (row_start + x0.clone()).reshape([batch * tokens]);
+        let index = (row_start + x0).reshape([batch * tokens]);
         let pick = |table: &Tensor<B, 2>| {
             table.clone().reshape([rows * regular]).select(0, index.clone()).reshape([batch, tokens, 1])
         };
-        let shape = [batch, tokens, regular];
-        let regular_part = pick(&self.cumulative.beta)
-            .expand(shape)
-            .mask_where(id_mask(x0, regular), pick(&self.cumulative.keep).expand(shape)); // [batch, tokens, K']
-        Tensor::cat(vec![regular_part, pick(&self.cumulative.gamma)], 2)
+        let c = &self.cumulative;
+        LogCoefficients { alpha: pick(&c.alpha), beta: pick(&c.beta), gamma: pick(&c.gamma), keep: pick(&c.keep) }
     }
 
     /// `ln q(x_T)` `[1, 1, C]`: the prior the sampler starts from, `γ̄_T` on `[MASK]` and `(1 − γ̄_T)/K'` on every
@@ -319,12 +361,16 @@ impl<B: Backend> LogSchedule<B> {
 }
 
 /// `ln p(x_s | x_t) = ln Σ_k q(x_s | x_t, x_0 = k) · p(x_0 = k)` `[B, N, C]` for `ln p(x_0)` `[B, N, K']`
-/// (normalised over `K'`; clamped to [`LOG_ZERO`] from below) and `x_t` ids `[B, N]` in `0..C`, for the transition
-/// `tr` (see the [module docs](self) for the formulas). O(K') per position.
+/// (normalised over `K'`, so every entry `≤ 0`) and `x_t` ids `[B, N]` in `0..C`, for the transition `tr` (see the
+/// [module docs](self) for the formulas). O(K') per position.
 ///
 /// With a one-hot `log_x0` (`LOG_ZERO` elsewhere, [`log_one_hot`]) this is the true posterior `q(x_s | x_t, x_0)`;
 /// for `s = 0` the result is `p(x_0)` itself with `[MASK]` at `LOG_ZERO`. The result is renormalised over `C` (it
-/// sums to 1 in exact arithmetic) and clamped to `[LOG_ZERO, 0]`. Differentiable in `log_x0`.
+/// sums to 1 in exact arithmetic) and clamped to `[LOG_ZERO, 0]` (up to the rounding of `ln e^LOG_ZERO`).
+/// Differentiable in `log_x0`.
+///
+/// It is computed in probability space, with two transcendental functions per entry (see
+/// [`posterior_parts`]); the candidates' sums are one matrix product.
 ///
 /// # Shapes
 ///
@@ -333,45 +379,90 @@ impl<B: Backend> LogSchedule<B> {
 /// - the coefficients of `tr`: `[batch or 1, 1, K']`
 /// - output: `[batch, tokens, K' + 1]`
 pub fn posterior<B: Backend>(log_x0: Tensor<B, 3>, x_t: Tensor<B, 2, Int>, tr: &Transition<B>) -> Tensor<B, 3> {
+    let parts = posterior_parts(log_x0, x_t, tr);
+    Tensor::cat(vec![parts.regular, parts.mask], 2)
+}
+
+/// [`posterior`] split at `[MASK]`: the regular categories and the `[MASK]` column, each normalised over all `C`
+/// (so the loss can read them without the concatenation).
+#[derive(Debug, Clone)]
+pub struct PosteriorParts<B: Backend> {
+    /// `ln p(x_s = j | x_t)` for the regular `j`, `[B, N, K']`.
+    pub regular: Tensor<B, 3>,
+    /// `ln p(x_s = [MASK] | x_t)`, `[B, N, 1]` (`LOG_ZERO` where `x_t` is regular).
+    pub mask: Tensor<B, 3>,
+}
+
+/// `e^LOG_ZERO`: probabilities are clamped from below to it before their logarithm.
+const PROB_ZERO: f32 = 3.975_449_7e-31;
+
+/// [`posterior`], without the final concatenation.
+///
+/// Per position with `x_t = i`, the unnormalised candidate weights `w_k = p(x_0 = k) / q_t(i | k)` are one
+/// exponential, `exp(ln p(x_0 = k) − ln q_t(i | k))`: as `ln p(x_0) ≤ 0` and `ln q_t ≥ LOG_ZERO`, `w_k ≤ e^70`,
+/// and `Σ_k w_k q_t(i | k) = Σ_k p(x_0 = k) = 1`, so the weighted sums are of order one and never overflow (nor
+/// underflow above `e^LOG_ZERO` of the result). The four sums over the candidates (`Σ w a B`, `Σ w b B`,
+/// `Σ w g B`, `Σ w G`) are one product of `w` `[B, N, K']` with a `[K', 4]` coefficient matrix; the result is
+/// `w_j · D_j + E` (plus the `[j = i]` term) with per-row `D`, `E`, normalised by its sum, and one logarithm.
+pub fn posterior_parts<B: Backend>(
+    log_x0: Tensor<B, 3>,
+    x_t: Tensor<B, 2, Int>,
+    tr: &Transition<B>,
+) -> PosteriorParts<B> {
     let [batch, tokens, regular] = log_x0.dims();
-    let shape = [batch, tokens, regular];
-    let full = |x: &Tensor<B, 3>| x.clone().expand(shape);
     let (at_t, at_s, step) = (&tr.at_t, &tr.at_s, &tr.step);
 
     let is_mask = x_t.clone().equal_elem(regular as i64).unsqueeze_dim::<3>(2); // [batch, tokens, 1]
-    let is_mask_wide = is_mask.clone().expand(shape);
-    let is_i = id_mask(x_t, regular); // [batch, tokens, K']: category k is x_t (all false for [MASK])
+    let on_mask = is_mask.clone().float();
+    let off_mask = on_mask.clone().neg().add_scalar(1.0);
+    // One of two [batch or 1, 1, K'] constants per row, exactly: the first for a regular x_t, the second for [MASK].
+    let per_row =
+        |regular_xt: Tensor<B, 3>, mask_xt: Tensor<B, 3>| regular_xt * off_mask.clone() + mask_xt * on_mask.clone();
+    let at_i = x_t.clamp_max(regular as i64 - 1).unsqueeze_dim::<3>(2); // [batch, tokens, 1]; unused for [MASK]
+    let pick_i = |x: &Tensor<B, 3>| pick(x, at_i.clone().squeeze_dim::<2>(2));
 
-    // ln q(x_t = i | x_0 = k), then ln w_k = ln p(x_0 = k) − ln q(x_t = i | x_0 = k), normalised over k (the
-    // posterior is renormalised at the end, so any constant factor of w cancels; this keeps the logs ≤ 0).
-    let log_q =
-        full(&at_t.beta).mask_where(is_i.clone(), full(&at_t.keep)).mask_where(is_mask_wide.clone(), full(&at_t.gamma));
-    let log_w = log_x0.clamp_min(LOG_ZERO) - log_q;
-    let log_w = log_w.clone() - log_sum_exp(log_w, 2);
+    // w_k = p(x_0 = k) / q(x_t = i | x_0 = k), with q as in the module docs (a constant: no gradient): ln β̄_k, but
+    // ln(ᾱ_i + β̄_i) at k = i, for a regular x_t; ln γ̄_k for [MASK].
+    let to_keep = (pick_i(&at_t.keep) - pick_i(&at_t.beta)).mask_fill(is_mask.clone(), 0.0);
+    let log_q = per_row(at_t.beta.clone(), at_t.gamma.clone()).scatter(2, at_i.clone(), to_keep, IndexingUpdateOp::Add);
+    let w = (log_x0 - log_q).exp(); // [batch, tokens, K']
 
-    // Sums over the candidates k of w_k · (one-step coefficient) · B_k: [batch, tokens, 1] each.
-    let over_k = |coefficient: &Tensor<B, 3>| log_sum_exp(log_w.clone() + coefficient.clone() + at_s.beta.clone(), 2);
-    let (sum_alpha, sum_beta, sum_gamma) = (over_k(&step.alpha), over_k(&step.beta), over_k(&step.gamma));
-    let sum_mask = log_sum_exp(log_w.clone() + at_s.gamma.clone(), 2);
+    // Σ_k w_k a_k B_k, Σ_k w_k b_k B_k, Σ_k w_k g_k B_k, Σ_k w_k G_k: one product with [K', 4] per row.
+    let coefficients = Tensor::cat(
+        vec![
+            step.alpha.clone() + at_s.beta.clone(),
+            step.beta.clone() + at_s.beta.clone(),
+            step.gamma.clone() + at_s.beta.clone(),
+            at_s.gamma.clone(),
+        ],
+        1,
+    )
+    .exp()
+    .swap_dims(1, 2); // [batch or 1, K', 4]
+    let sums = if coefficients.dims()[0] == batch {
+        w.clone().matmul(coefficients)
+    } else {
+        w.clone().reshape([1, batch * tokens, regular]).matmul(coefficients).reshape([batch, tokens, 4])
+    }; // [batch, tokens, 4]
+    let sum = |c: usize| sums.clone().narrow(2, c, 1); // [batch, tokens, 1]
+    let (sum_alpha, sum_beta, sum_gamma, sum_mask) = (sum(0), sum(1), sum(2), sum(3));
 
-    // Regular x_t = i, regular j: w_j A_j (a_j + b_j) + Σ_k w_k (a_k + b_k) B_k at j = i, w_j A_j b_j + Σ_k w_k b_k B_k
-    // elsewhere.
-    let own = log_w.clone() + at_s.alpha.clone(); // ln w_j A_j
-    let regular_i = log_add_exp(
-        own.clone() + full(&step.beta).mask_where(is_i.clone(), full(&step.keep)),
-        sum_beta.clone().expand(shape).mask_where(is_i, log_add_exp(sum_alpha, sum_beta).expand(shape)),
-    );
-    // x_t = [MASK], regular j: w_j g_j A_j + Σ_k w_k g_k B_k.
-    let mask_i = log_add_exp(own + step.gamma.clone(), sum_gamma.expand(shape));
-    let regular_part = regular_i.mask_where(is_mask_wide, mask_i); // [batch, tokens, K']
-    // [MASK] at s: Σ_k w_k G_k from [MASK]; impossible from a regular x_t, and set to LOG_ZERO after the
-    // normalisation too (a clamped LOG_ZERO would otherwise grow by the normaliser).
-    let regular_total = log_sum_exp(regular_part.clone(), 2); // [batch, tokens, 1]
-    let normaliser = regular_total.clone().mask_where(is_mask.clone(), log_add_exp(regular_total, sum_mask.clone()));
-    let zero = Tensor::full([batch, tokens, 1], LOG_ZERO, &normaliser.device());
-    let mask_part = zero.mask_where(is_mask, sum_mask - normaliser.clone());
-    let regular_part = regular_part - normaliser;
-    Tensor::cat(vec![regular_part, mask_part], 2).clamp(LOG_ZERO, 0.0) // [batch, tokens, K' + 1]
+    // Regular x_t = i, regular j: w_j A_j b_j + Σ_k w_k b_k B_k, plus w_i A_i a_i + Σ_k w_k a_k B_k at j = i.
+    // x_t = [MASK]: w_j A_j g_j + Σ_k w_k g_k B_k.
+    let own = |c: &Tensor<B, 3>| (at_s.alpha.clone() + c.clone()).exp();
+    let per_j = per_row(own(&step.beta), own(&step.gamma)); // [batch, tokens, K'], a constant
+    let shared = sum_beta.mask_where(is_mask.clone(), sum_gamma); // [batch, tokens, 1]
+    let w_i = w.clone().gather(2, at_i.clone());
+    let spike =
+        (w_i * pick_i(&(at_s.alpha.clone() + step.alpha.clone())).exp() + sum_alpha).mask_fill(is_mask.clone(), 0.0);
+    let p = (w * per_j + shared).scatter(2, at_i, spike, IndexingUpdateOp::Add); // [batch, tokens, K']
+    // [MASK] at s: Σ_k w_k G_k from [MASK]; impossible from a regular x_t.
+    let not_mask = is_mask.bool_not();
+    let mask_p = sum_mask.mask_fill(not_mask.clone(), 0.0);
+    let inverse = (p.clone().sum_dim(2) + mask_p.clone()).recip(); // [batch, tokens, 1]
+    let regular_part = (p * inverse.clone()).clamp(PROB_ZERO, 1.0).log();
+    let mask_part = (mask_p * inverse).clamp(PROB_ZERO, 1.0).log().mask_fill(not_mask, LOG_ZERO);
+    PosteriorParts { regular: regular_part, mask: mask_part }
 }
 
 /// Draws one category per position from log-probabilities `[B, N, C']` with one uniform number per position
@@ -392,28 +483,54 @@ pub fn sample_categorical<B: Backend>(log_probs: Tensor<B, 3>, uniforms: Tensor<
     let [batch, tokens, categories] = log_probs.dims();
     let shape = [batch, tokens, categories];
     let relative = log_probs.clone() - log_probs.max_dim(2);
-    let possible = relative.clone().greater_equal_elem(NEGLIGIBLE_LOG_PROB);
-    let probs = relative.exp().mask_fill(possible.clone().bool_not(), 0.0);
+    let impossible = relative.clone().lower_elem(NEGLIGIBLE_LOG_PROB);
+    let probs = relative.exp().mask_fill(impossible, 0.0);
     let cdf = probs.cumsum(2); // [batch, tokens, categories]
     let total = cdf.clone().narrow(2, categories - 1, 1);
-    let threshold = uniforms.unsqueeze_dim::<3>(2) * total; // [batch, tokens, 1]
-    let drawn = cdf.lower_equal(threshold.expand(shape)).int().sum_dim(2);
-    // Rounding can push u·total up to the total: fall back to the last possible category, never past it.
-    let ids = Tensor::<B, 1, Int>::arange(0..categories as i64, &drawn.device()).reshape([1, 1, categories]);
-    let last_possible = ids.expand(shape).mask_fill(possible.bool_not(), 0).max_dim(2);
-    drawn.min_pair(last_possible).reshape([batch, tokens])
+    // Rounding can push u·total up to the total: keep the threshold below it, so that the category drawn (the
+    // number of cumulative sums at or below the threshold) is one whose cumulative sum grows, a possible one.
+    let below_total = total.clone().mul_scalar(1.0 - f32::EPSILON);
+    let threshold = (uniforms.unsqueeze_dim::<3>(2) * total).min_pair(below_total); // [batch, tokens, 1]
+    cdf.lower_equal(threshold.expand(shape)).int().sum_dim(2).reshape([batch, tokens])
 }
 
 /// One forward sample `x_t ~ q(x_t | x_0)` `[B, N]` for token ids `x_0` `[B, N]` (regular ids only) at per-row steps
-/// `t` `[B]`, with one uniform number per position (`uniforms` `[B, N]` in `[0, 1)`): [`sample_categorical`] of
-/// [`LogSchedule::q_xt_given_x0`].
+/// `t` `[B]`, with one uniform number per position (`uniforms` `[B, N]` in `[0, 1)`): what [`sample_categorical`] of
+/// [`LogSchedule::q_xt_given_x0`] draws, by the same inverse CDF over the categories in order, but in closed form
+/// per position (the marginal has three distinct values, so its CDF is a line with one step), without the
+/// `[B, N, C]` distribution. The draws equal `sample_categorical`'s up to rounding at category boundaries.
 pub fn q_sample<B: Backend>(
     schedule: &LogSchedule<B>,
     x0: Tensor<B, 2, Int>,
     t: Tensor<B, 1, Int>,
     uniforms: Tensor<B, 2>,
 ) -> Tensor<B, 2, Int> {
-    sample_categorical(schedule.q_xt_given_x0(x0, t), uniforms)
+    let [batch, tokens] = x0.dims();
+    let regular = schedule.num_regular();
+    let at = schedule.cumulative_at(x0.clone(), t); // [batch, tokens, 1] logs
+    let [keep, other, mask] = [at.keep, at.beta, at.gamma].map(|x| x.reshape([batch, tokens]));
+    // As sample_categorical: relative to the most likely category, those below e^NEGLIGIBLE_LOG_PROB are impossible.
+    let top = keep.clone().max_pair(mask.clone());
+    let probability = |log: Tensor<B, 2>| {
+        let relative = log - top.clone();
+        let impossible = relative.clone().lower_elem(NEGLIGIBLE_LOG_PROB);
+        relative.exp().mask_fill(impossible, 0.0)
+    };
+    let (keep, other, mask) = (probability(keep), probability(other), probability(mask));
+    // CDF over 0..K', [MASK]: (j + 1)·b below x0, j·b + keep from x0 on, the total at [MASK].
+    let regular_total = other.clone().mul_scalar(regular as f32 - 1.0) + keep.clone();
+    let total = regular_total.clone() + mask;
+    let threshold = (uniforms * total.clone()).min_pair(total.mul_scalar(1.0 - f32::EPSILON));
+    let k = x0.float();
+    let before = k.clone() * other.clone(); // the mass below x0
+    let step = other.clone().clamp_min(f32::MIN_POSITIVE);
+    let below = threshold.clone().div(step.clone()).floor(); // j < x0 where threshold < before
+    let above = (threshold.clone() - keep.clone()).div(step).floor().add_scalar(1.0).clamp_max(regular as f32 - 1.0);
+    let drawn = above
+        .mask_where(threshold.clone().lower(before.clone() + keep), k)
+        .mask_where(threshold.clone().lower(before), below)
+        .mask_fill(threshold.greater_equal(regular_total), regular as f32);
+    drawn.int()
 }
 
 #[cfg(test)]
@@ -449,6 +566,119 @@ mod tests {
                 (z >> 40) as f32 / (1u64 << 24) as f32
             })
             .collect()
+    }
+
+    /// The posterior as first written, in log space (log-sum-exps over the candidates): the reference for the
+    /// probability-space [`posterior`].
+    fn log_space_posterior<B: Backend>(
+        log_x0: Tensor<B, 3>,
+        x_t: Tensor<B, 2, Int>,
+        tr: &Transition<B>,
+    ) -> Tensor<B, 3> {
+        let [batch, tokens, regular] = log_x0.dims();
+        let shape = [batch, tokens, regular];
+        let full = |x: &Tensor<B, 3>| x.clone().expand(shape);
+        let (at_t, at_s, step) = (&tr.at_t, &tr.at_s, &tr.step);
+
+        let is_mask = x_t.clone().equal_elem(regular as i64).unsqueeze_dim::<3>(2); // [batch, tokens, 1]
+        let is_mask_wide = is_mask.clone().expand(shape);
+        let is_i = id_mask(x_t, regular); // [batch, tokens, K']: category k is x_t (all false for [MASK])
+
+        // ln q(x_t = i | x_0 = k), then ln w_k = ln p(x_0 = k) − ln q(x_t = i | x_0 = k), normalised over k (the
+        // posterior is renormalised at the end, so any constant factor of w cancels; this keeps the logs ≤ 0).
+        let log_q = full(&at_t.beta)
+            .mask_where(is_i.clone(), full(&at_t.keep))
+            .mask_where(is_mask_wide.clone(), full(&at_t.gamma));
+        let log_w = log_x0.clamp_min(LOG_ZERO) - log_q;
+        let log_w = log_w.clone() - log_sum_exp(log_w, 2);
+
+        // Sums over the candidates k of w_k · (one-step coefficient) · B_k: [batch, tokens, 1] each.
+        let over_k =
+            |coefficient: &Tensor<B, 3>| log_sum_exp(log_w.clone() + coefficient.clone() + at_s.beta.clone(), 2);
+        let (sum_alpha, sum_beta, sum_gamma) = (over_k(&step.alpha), over_k(&step.beta), over_k(&step.gamma));
+        let sum_mask = log_sum_exp(log_w.clone() + at_s.gamma.clone(), 2);
+
+        // Regular x_t = i, regular j: w_j A_j (a_j + b_j) + Σ_k w_k (a_k + b_k) B_k at j = i, w_j A_j b_j + Σ_k w_k b_k B_k
+        // elsewhere.
+        let own = log_w.clone() + at_s.alpha.clone(); // ln w_j A_j
+        let regular_i = log_add_exp(
+            own.clone() + full(&step.beta).mask_where(is_i.clone(), full(&step.keep)),
+            sum_beta.clone().expand(shape).mask_where(is_i, log_add_exp(sum_alpha, sum_beta).expand(shape)),
+        );
+        // x_t = [MASK], regular j: w_j g_j A_j + Σ_k w_k g_k B_k.
+        let mask_i = log_add_exp(own + step.gamma.clone(), sum_gamma.expand(shape));
+        let regular_part = regular_i.mask_where(is_mask_wide, mask_i); // [batch, tokens, K']
+        // [MASK] at s: Σ_k w_k G_k from [MASK]; impossible from a regular x_t, and set to LOG_ZERO after the
+        // normalisation too (a clamped LOG_ZERO would otherwise grow by the normaliser).
+        let regular_total = log_sum_exp(regular_part.clone(), 2); // [batch, tokens, 1]
+        let normaliser =
+            regular_total.clone().mask_where(is_mask.clone(), log_add_exp(regular_total, sum_mask.clone()));
+        let zero = Tensor::full([batch, tokens, 1], LOG_ZERO, &normaliser.device());
+        let mask_part = zero.mask_where(is_mask, sum_mask - normaliser.clone());
+        let regular_part = regular_part - normaliser;
+        Tensor::cat(vec![regular_part, mask_part], 2).clamp(LOG_ZERO, 0.0) // [batch, tokens, K' + 1]
+    }
+
+    /// Soft predictions (some with entries far below `LOG_ZERO`), one-hot ones, and x_t of every kind.
+    fn posterior_inputs(rows: usize, regular: usize) -> (Tensor<TestBackend, 3>, Tensor<TestBackend, 2, Int>) {
+        let tokens = 3 * regular + 2;
+        let device = Default::default();
+        let noise = uniforms(rows * tokens * regular, 11);
+        let mut logits: Vec<f32> = noise.iter().map(|u| 8.0 * u - 4.0).collect();
+        for (position, row) in logits.chunks_mut(regular).enumerate() {
+            match position % 4 {
+                0 => row
+                    .iter_mut()
+                    .enumerate()
+                    .for_each(|(j, l)| *l = if j == position % regular { 0.0 } else { -200.0 }),
+                1 => row[position % regular] -= 90.0,
+                _ => {}
+            }
+        }
+        let logits = Tensor::from_data(TensorData::new(logits, [rows, tokens, regular]), &device);
+        let log_x0 = burn::tensor::activation::log_softmax(logits, 2);
+        let x_t: Vec<i64> = (0..rows * tokens).map(|n| (n % (regular + 1)) as i64).collect();
+        (log_x0, ids(&x_t, [rows, tokens]))
+    }
+
+    fn assert_same_posterior(ours: Tensor<TestBackend, 3>, reference: Tensor<TestBackend, 3>, what: &str) {
+        let (ours, reference) = (to_vec(ours), to_vec(reference));
+        assert_eq!(ours.len(), reference.len());
+        for (n, (&a, &b)) in ours.iter().zip(&reference).enumerate() {
+            let (pa, pb) = (f64::from(a).exp(), f64::from(b).exp());
+            assert!((pa - pb).abs() <= 1e-5 * pb.max(1e-3), "{what} entry {n}: {a} vs {b}");
+            if b > -30.0 {
+                assert!((a - b).abs() <= 1e-4, "{what} entry {n}: {a} vs {b}");
+            }
+            assert!((LOG_ZERO - 1e-5..=0.0).contains(&a), "{what} entry {n}: {a}");
+        }
+    }
+
+    #[test]
+    fn the_probability_space_posterior_equals_the_log_space_one() {
+        let priorities = [0.3f32, 0.8, 1.0, 1.5, 2.2, 1.2, 0.7];
+        for gamma_end in [0.9, 0.99999] {
+            let config = ScheduleConfig::new().with_steps(30).with_gamma_bar_end(gamma_end);
+            let schedule = PerCodeSchedule::from_priorities(&config, &priorities, 1.0).expect("valid");
+            let log_schedule = LogSchedule::<TestBackend>::new(&schedule, &Default::default());
+            let steps = [1i64, 2, 9, 29, 30];
+            let (log_x0, x_t) = posterior_inputs(steps.len(), priorities.len());
+            let t = Tensor::from_data(TensorData::new(steps.to_vec(), [steps.len()]), &Default::default());
+            let transition = log_schedule.transition(t);
+            assert_same_posterior(
+                posterior(log_x0.clone(), x_t.clone(), &transition),
+                log_space_posterior(log_x0.clone(), x_t.clone(), &transition),
+                &format!("one step, γ̄_T = {gamma_end}"),
+            );
+            for (t, s) in [(30, 0), (30, 20), (12, 11), (5, 1)] {
+                let jump = log_schedule.jump(t, s);
+                assert_same_posterior(
+                    posterior(log_x0.clone(), x_t.clone(), &jump),
+                    log_space_posterior(log_x0.clone(), x_t.clone(), &jump),
+                    &format!("{s} <- {t}, γ̄_T = {gamma_end}"),
+                );
+            }
+        }
     }
 
     #[test]
@@ -546,6 +776,31 @@ mod tests {
         let masked = to_ids(q_sample(&log_schedule, ids(&[x0.clone(), x0].concat(), [2, 40]), t, u()));
         // γ̄_T = 0.99999: with these 80 uniforms every position is [MASK] (id 4).
         assert!(masked.iter().all(|&id| id == 4), "{masked:?}");
+    }
+
+    #[test]
+    fn the_closed_form_forward_sample_draws_what_sample_categorical_draws() {
+        let config = ScheduleConfig::new().with_steps(20);
+        let priorities = [0.5f32, 1.0, 2.0, 1.0, 0.7];
+        let schedule = PerCodeSchedule::from_priorities(&config, &priorities, 1.0).expect("valid");
+        let log_schedule = LogSchedule::<TestBackend>::new(&schedule, &Default::default());
+        let (rows, n) = (21, 200);
+        let x0: Vec<i64> = (0..rows * n).map(|i| (i * 7 % 5) as i64).collect();
+        let x0 = ids(&x0, [rows, n]);
+        let t = Tensor::<TestBackend, 1, Int>::from_data(
+            TensorData::new((0..rows as i64).collect::<Vec<_>>(), [rows]),
+            &Default::default(),
+        );
+        let mut u = uniforms(rows * n, 5);
+        u[..4].copy_from_slice(&[0.0, 1.0 - f32::EPSILON / 2.0, 0.5, 0.25]);
+        let u = Tensor::from_data(TensorData::new(u, [rows, n]), &Default::default());
+        let ours = to_ids(q_sample(&log_schedule, x0.clone(), t.clone(), u.clone()));
+        let theirs = to_ids(sample_categorical(log_schedule.q_xt_given_x0(x0, t), u));
+        // The same inverse CDF: different only where rounding puts a uniform on the other side of a boundary.
+        let differ = ours.iter().zip(&theirs).filter(|(a, b)| a != b).count();
+        assert!(differ <= 2, "{differ} of {} draws differ", ours.len());
+        assert!(ours.iter().all(|&id| (0..=5).contains(&id)));
+        assert_eq!(&ours[..n], &to_ids(ids(&(0..n as i64).map(|i| i * 7 % 5).collect::<Vec<_>>(), [1, n]))[..]);
     }
 
     #[test]

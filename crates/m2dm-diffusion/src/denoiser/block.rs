@@ -1,11 +1,16 @@
 //! The two layers written here: the adaptive layer norm and the transformer block of the denoiser
 //! (VQ-Diffusion's `AdaLayerNorm` and `Block` with `attn_type = "selfcross"`, `transformer_utils.py`).
+//!
+//! The attention layers are burn's [`MultiHeadAttention`] (their records: `query`, `key`, `value`, `output`),
+//! applied by [`attend`] rather than their own `forward`: the same function, with the projections as one GEMM
+//! each over the flattened batch ([`linear`]), and the cross-attention's key and value heads of the text taken
+//! from the [`DenoiserContext`], where [`DenoiserBlock::cross_keys`] computed them once per text.
 
 use burn::module::{Initializer, Module};
-use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu;
-use burn::tensor::{Tensor, backend::Backend};
+use burn::tensor::activation::quiet_softmax;
+use burn::tensor::{Bool, Tensor, backend::Backend};
 use m2dm_core::nn::linear;
 
 use super::{DenoiserConfig, DenoiserContext};
@@ -78,19 +83,104 @@ impl<B: Backend> DenoiserBlock<B> {
         }
     }
 
+    /// The cross-attention's key and value heads of the text context `tokens` `[batch, L, dim]`: what
+    /// [`forward`](Self::forward) attends to, the same at every step of a sampling run.
+    pub fn cross_keys(&self, tokens: Tensor<B, 3>) -> CrossKeys<B> {
+        let attention = &self.cross_attention;
+        CrossKeys {
+            key: heads(attention, &attention.key, tokens.clone()),
+            value: heads(attention, &attention.value, tokens),
+        }
+    }
+
     /// # Shapes
     ///
     /// - `x`: `[batch, tokens, dim]`
     /// - `time`: `[batch, dim]`, the activated timestep embedding
-    /// - `context`: tokens `[batch, L, dim]`, padding `[batch, L]`
+    /// - `context`: the text context, padding `[batch, L]`
+    /// - `cross`: this block's [`cross_keys`](Self::cross_keys) of the context's tokens, `[batch, heads, L, d_k]`
     /// - output: `[batch, tokens, dim]`
-    pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>, context: &DenoiserContext<B>) -> Tensor<B, 3> {
+    pub fn forward(
+        &self,
+        x: Tensor<B, 3>,
+        time: &Tensor<B, 2>,
+        context: &DenoiserContext<B>,
+        cross: &CrossKeys<B>,
+    ) -> Tensor<B, 3> {
         let h = self.norm_self.forward(x.clone(), time);
-        let x = x + self.dropout.forward(self.self_attention.forward(MhaInput::self_attn(h)).context);
+        let attention = &self.self_attention;
+        let (key, value) = (heads(attention, &attention.key, h.clone()), heads(attention, &attention.value, h.clone()));
+        let x = x + self.dropout.forward(attend(attention, h, key, value, None));
         let h = self.norm_cross.forward(x.clone(), time);
-        let input = MhaInput::new(h, context.tokens.clone(), context.tokens.clone()).mask_pad(context.padding.clone());
-        let x = x + self.dropout.forward(self.cross_attention.forward(input).context);
+        let mask = Some(context.padding.clone());
+        let x =
+            x + self.dropout.forward(attend(&self.cross_attention, h, cross.key.clone(), cross.value.clone(), mask));
         let h = linear(&self.mlp_out, gelu(linear(&self.mlp_in, self.norm_mlp.forward(x.clone()))));
         x + self.dropout.forward(h)
     }
+}
+
+/// One block's cross-attention key and value heads of a text context, `[batch, heads, L, d_k]` each
+/// ([`DenoiserBlock::cross_keys`]).
+#[derive(Clone, Debug)]
+pub struct CrossKeys<B: Backend> {
+    /// The key heads.
+    pub key: Tensor<B, 4>,
+    /// The value heads.
+    pub value: Tensor<B, 4>,
+}
+
+/// The projection `layer` of `x` `[batch, len, dim]` split into the heads of `attention`, `[batch, heads, len,
+/// d_k]` (burn's `MultiHeadAttention::attention_linear`, with one GEMM over the flattened batch).
+pub(crate) fn heads<B: Backend>(attention: &MultiHeadAttention<B>, layer: &Linear<B>, x: Tensor<B, 3>) -> Tensor<B, 4> {
+    let [batch, len, dim] = x.dims();
+    layer.forward(x.reshape([batch * len, dim])).reshape([batch, len, attention.n_heads, attention.d_k]).swap_dims(1, 2)
+}
+
+/// burn's `MultiHeadAttention::forward` (its `context` output) for the query `query` `[batch, N, dim]` and the
+/// key and value heads `[batch, heads, L, d_k]` of [`heads`], with the optional padding mask `[batch, L]`
+/// (`true` at padding): scaled dot products, dropout, the mask filled with the layer's `min_float`, softmax, and the
+/// output projection.
+///
+/// The same function, in fewer copies on ndarray: the projections are one GEMM each over the flattened batch, the
+/// scale `1/√d_k` goes to the query or to the scores, whichever is smaller (the same numbers when `d_k` is a power
+/// of 4, as 16 and 64), and the softmax multiplies by the reciprocal of its sum.
+pub(crate) fn attend<B: Backend>(
+    attention: &MultiHeadAttention<B>,
+    query: Tensor<B, 3>,
+    key: Tensor<B, 4>,
+    value: Tensor<B, 4>,
+    mask_pad: Option<Tensor<B, 2, Bool>>,
+) -> Tensor<B, 3> {
+    let [batch, len, dim] = query.dims();
+    let keys = key.dims()[2];
+    let scale = (attention.d_k as f32).sqrt();
+    let query = heads(attention, &attention.query, query);
+    let scores = if attention.d_k < keys {
+        query.div_scalar(scale).matmul(key.transpose())
+    } else {
+        query.matmul(key.transpose()).div_scalar(scale)
+    };
+    let mut scores = attention.dropout.forward(scores); // [batch, heads, N, L]
+    if let Some(mask) = mask_pad {
+        let [mask_batch, keys] = mask.dims();
+        scores = scores.mask_fill(mask.reshape([mask_batch, 1, 1, keys]), attention.min_float);
+    }
+    let weights = if attention.quiet_softmax { quiet_softmax(scores, 3) } else { softmax(scores) };
+    let context = weights.matmul(value).swap_dims(1, 2).reshape([batch * len, dim]);
+    attention.output.forward(context).reshape([batch, len, dim])
+}
+
+/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))` with the maximum detached (burn's
+/// `softmax` divides by the sum, which costs more in the backward pass).
+fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
+    let exp = (x.clone() - x.detach().max_dim(3)).exp();
+    exp.clone() * exp.sum_dim(3).recip()
+}
+
+/// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same
+/// operations, so its forward is the same and its gradient is autodiff's through `erf`, which is exact (burn's own
+/// backward differentiates the tanh approximation instead) and cheaper on ndarray.
+pub(crate) fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
 }

@@ -28,9 +28,8 @@
 //! # Precomputing the text
 //!
 //! Sampling calls the denoiser 25–100 times with the same text. [`Denoiser::context`] does the text's part once
-//! (projection, null context, padding) and [`Denoiser::forward_with_context`] the rest; [`Denoiser::forward`] is the
-//! two in one. A later optimisation can extend [`DenoiserContext`] with each block's cross-attention keys and
-//! values.
+//! (projection, null context, padding, and each block's cross-attention key and value heads) and
+//! [`Denoiser::forward_with_context`] the rest; [`Denoiser::forward`] is the two in one.
 
 mod block;
 #[cfg(test)]
@@ -45,7 +44,7 @@ use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::nn::linear;
 use m2dm_core::text::TextFeatures;
 
-pub use block::{AdaLayerNorm, DenoiserBlock};
+pub use block::{AdaLayerNorm, CrossKeys, DenoiserBlock};
 
 use crate::Error;
 
@@ -175,14 +174,16 @@ impl DenoiserConfig {
 }
 
 /// The text conditioning of a batch as the blocks read it: the projected text tokens (or the null context for
-/// rows whose text is dropped) and their padding mask. Made by [`Denoiser::context`]; reuse it across the steps of
-/// a sampling run.
+/// rows whose text is dropped), their padding mask, and each block's cross-attention key and value heads of them.
+/// Made by [`Denoiser::context`]; reuse it across the steps of a sampling run.
 #[derive(Clone, Debug)]
 pub struct DenoiserContext<B: Backend> {
     /// `[batch, L, dim]`.
     pub tokens: Tensor<B, 3>,
     /// `[batch, L]`, `true` at padding.
     pub padding: Tensor<B, 2, Bool>,
+    /// One per block, in order: [`DenoiserBlock::cross_keys`] of `tokens`.
+    pub cross: Vec<CrossKeys<B>>,
 }
 
 /// The denoising transformer of M2DM: `log p_θ(x0 | x_t, t, text)`. See the [module documentation](self).
@@ -254,8 +255,9 @@ impl<B: Backend> Denoiser<B> {
         self.forward_with_context(x_t, t, &context)
     }
 
-    /// The text's part of [`forward`](Self::forward): project the text tokens to the model width, and give rows
-    /// with `drop_text` set the null context (the learned null token, then padding) instead.
+    /// The text's part of [`forward`](Self::forward): project the text tokens to the model width, give rows with
+    /// `drop_text` set the null context (the learned null token, then padding) instead, and compute each block's
+    /// cross-attention key and value heads of the result.
     ///
     /// # Shapes
     ///
@@ -295,7 +297,8 @@ impl<B: Backend> Denoiser<B> {
         // [batch, L]: the text's own mask where kept, the null context's where dropped.
         let padding =
             padding.bool_and(drop2.clone().bool_not()).bool_or(drop2.bool_and(null_padding.expand([batch, len])));
-        DenoiserContext { tokens, padding }
+        let cross = self.blocks.iter().map(|block| block.cross_keys(tokens.clone())).collect();
+        DenoiserContext { tokens, padding, cross }
     }
 
     /// [`forward`](Self::forward) with the text's part done by [`context`](Self::context).
@@ -329,8 +332,9 @@ impl<B: Backend> Denoiser<B> {
         let mut x = self.token_embedding.forward(x_t) + position; // [batch, N, dim]
         let time = self.time_in.forward(timestep_sinusoid(t, self.dim)); // [batch, dim]
         let time = silu(self.time_out.forward(silu(time))); // what every AdaLN reads
-        for block in &self.blocks {
-            x = block.forward(x, &time, context);
+        assert_eq!(context.cross.len(), self.blocks.len(), "denoiser: the text context is for another model");
+        for (block, cross) in self.blocks.iter().zip(&context.cross) {
+            x = block.forward(x, &time, context, cross);
         }
         log_softmax(linear(&self.logits, self.norm.forward(x)), 2) // [batch, N, K + 1]
     }
