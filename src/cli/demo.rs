@@ -14,6 +14,10 @@
 //! `rows.<row>.<metric> = {mean, ci95}`), and checks the quality bar (R@3, FID against random tokens,
 //! MModality). A stage whose output is complete is skipped when the demo runs again with the same settings, and
 //! an interrupted training stage resumes from its last checkpoint.
+//!
+//! Independent trainings run side by side, as child processes ([`side_by_side`](crate::cli::side_by_side)): the
+//! VQ-VAE with the evaluator, and the two denoisers. Each computes on one core, so on two cores a pair takes about
+//! the time of its longer run. Their output goes to `NAME.log` beside each run directory.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -21,7 +25,6 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use m2dm_core::DatasetKind;
 use m2dm_core::npy::write_atomic;
 use m2dm_core::synth::{SynthConfig, write_dataset};
 use m2dm_eval::protocol::Interval;
@@ -32,9 +35,7 @@ use crate::backend;
 use crate::cli::eval::{EvalOptions, Report, evaluate, table};
 use crate::cli::generate::GenerateArgs;
 use crate::cli::priority::{StaticArgs, StaticMeasure, static_priority_file};
-use crate::cli::train::{Preset, TrainVqArgs, train_vq_run};
-use crate::cli::train_diffusion::{TrainDiffusionArgs, train_diffusion_run};
-use crate::cli::train_evaluator::{EvaluatorPreset, TrainEvaluatorArgs, train_evaluator_run};
+use crate::cli::side_by_side::{Job, run_side_by_side};
 
 /// Arguments of `m2dm demo`.
 #[derive(Debug, Args)]
@@ -99,9 +100,9 @@ impl Plan {
             name: "full".into(),
             seed,
             clips: SynthConfig::default().clips,
-            vq_steps: 1200,
-            diffusion_steps: 800,
-            evaluator_steps: 400,
+            vq_steps: 2000,
+            diffusion_steps: 3000,
+            evaluator_steps: 600,
             replications: 5,
             eval_items: 192,
             eval_sampling_steps: 25,
@@ -266,6 +267,64 @@ fn stage(
     Ok(seconds)
 }
 
+/// A training stage of a side-by-side group: its number and title, its run, the `m2dm` arguments it always takes
+/// (its inputs), and those of a fresh run only (a resumed one gets `--resume` instead).
+struct TrainStage {
+    number: usize,
+    title: String,
+    command: &'static [&'static str],
+    run: PathBuf,
+    steps: u64,
+    args: Vec<String>,
+    fresh_args: Vec<String>,
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| (*s).to_owned()).collect()
+}
+
+/// Prints each stage's header, runs the stages not done yet side by side, and returns each one's seconds (0 for
+/// those done already).
+fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
+    let mut jobs = Vec::new();
+    let mut todo = Vec::new();
+    for (i, st) in stages.iter().enumerate() {
+        let state = stage_state(&st.run);
+        let mut args = strings(st.command);
+        args.extend(["--out".to_owned(), st.run.display().to_string()]);
+        args.extend(st.args.iter().cloned());
+        match state {
+            StageState::Done => {
+                eprintln!("[{}/7] {}: done already, kept", st.number, st.title);
+                continue;
+            }
+            StageState::Resume => {
+                eprintln!("[{}/7] {}: resuming from the last checkpoint", st.number, st.title);
+                args.push("--resume".to_owned());
+            }
+            StageState::Fresh => {
+                eprintln!("[{}/7] {}", st.number, st.title);
+                args.extend(st.fresh_args.iter().cloned());
+            }
+        }
+        let name = st.run.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
+        let log = st.run.with_file_name(format!("{name}.log"));
+        jobs.push(Job { label: format!("[{}/7] {name}", st.number), args, run: st.run.clone(), steps: st.steps, log });
+        todo.push(i);
+    }
+    let mut seconds = vec![0.0; stages.len()];
+    if jobs.is_empty() {
+        return Ok(seconds);
+    }
+    let numbers: Vec<String> = todo.iter().map(|&i| stages[i].number.to_string()).collect();
+    let spent = run_side_by_side(&jobs).with_context(|| format!("demo stage(s) {}", numbers.join(" and ")))?;
+    for (&i, s) in todo.iter().zip(spent) {
+        eprintln!("[{}/7] {}: {s:.0} s", stages[i].number, stages[i].title);
+        seconds[i] = s;
+    }
+    Ok(seconds)
+}
+
 /// Checks that `out` holds nothing or an earlier demo with the same plan, and records the plan.
 fn prepare(out: &Path, plan: &Plan) -> anyhow::Result<()> {
     let record = out.join("demo.json");
@@ -333,20 +392,28 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         Ok(())
     })?;
 
-    t.vq = stage(2, &format!("VQ-VAE, tiny, {} steps", plan.vq_steps), stage_state(&vq), |resume| {
-        let args = TrainVqArgs {
-            data: data.clone(),
-            out: vq.clone(),
-            config: None,
-            preset: Preset::Tiny,
-            kind: DatasetKind::HumanMl3d,
-            steps: (!resume).then_some(plan.vq_steps),
-            seed: (!resume).then_some(plan.seed),
-            resume,
-            print_config: false,
-        };
-        train_vq_run(&args).map(drop)
-    })?;
+    let (d, seed) = (data.display().to_string(), plan.seed.to_string());
+    let spent = stage_group(&[
+        TrainStage {
+            number: 2,
+            title: format!("VQ-VAE, tiny, {} steps", plan.vq_steps),
+            command: &["train", "vq"],
+            run: vq.clone(),
+            steps: plan.vq_steps,
+            args: strings(&["--data", &d]),
+            fresh_args: strings(&["--preset", "tiny", "--steps", &plan.vq_steps.to_string(), "--seed", &seed]),
+        },
+        TrainStage {
+            number: 6,
+            title: format!("evaluator, small, {} steps", plan.evaluator_steps),
+            command: &["train", "evaluator"],
+            run: evaluator.clone(),
+            steps: plan.evaluator_steps,
+            args: strings(&["--data", &d]),
+            fresh_args: strings(&["--preset", "small", "--steps", &plan.evaluator_steps.to_string(), "--seed", &seed]),
+        },
+    ])?;
+    (t.vq, t.evaluator) = (spent[0], spent[1]);
 
     let priority_state = if priority.is_file() { StageState::Done } else { StageState::Fresh };
     t.priority = stage(3, "static priorities (tokenising every split)", priority_state, |_| {
@@ -360,47 +427,36 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         static_priority_file(&args).map(drop)
     })?;
 
-    let diffusion = |run: &Path, priority: Option<PathBuf>, resume: bool| {
-        let args = TrainDiffusionArgs {
-            vq: vq.clone(),
-            data: data.clone(),
-            priority: if resume { None } else { priority },
-            out: run.to_path_buf(),
-            config: None,
-            text_encoder: None,
-            preset: Preset::Tiny,
-            steps: (!resume).then_some(plan.diffusion_steps),
-            seed: (!resume).then_some(plan.seed),
-            resume,
-            print_config: false,
-        };
-        train_diffusion_run(&args).map(drop)
-    };
     let steps = plan.diffusion_steps;
-    t.linear = stage(4, &format!("denoiser, linear schedule, {steps} steps"), stage_state(&linear), |resume| {
-        diffusion(&linear, None, resume)
-    })?;
-    t.r#static =
-        stage(5, &format!("denoiser, static-priority schedule, {steps} steps"), stage_state(&static_run), |resume| {
-            diffusion(&static_run, Some(priority.clone()), resume)
-        })?;
-
-    t.evaluator =
-        stage(6, &format!("evaluator, small, {} steps", plan.evaluator_steps), stage_state(&evaluator), |resume| {
-            let args = TrainEvaluatorArgs {
-                data: data.clone(),
-                out: evaluator.clone(),
-                config: None,
-                preset: EvaluatorPreset::Small,
-                kind: DatasetKind::HumanMl3d,
-                glove: None,
-                steps: (!resume).then_some(plan.evaluator_steps),
-                seed: (!resume).then_some(plan.seed),
-                resume,
-                print_config: false,
-            };
-            train_evaluator_run(&args).map(drop)
-        })?;
+    let (v, p) = (vq.display().to_string(), priority.display().to_string());
+    let diffusion_args = |priority: Option<&str>| {
+        let mut args = strings(&["--preset", "tiny", "--steps", &steps.to_string(), "--seed", &seed]);
+        if let Some(p) = priority {
+            args.extend(["--priority".to_owned(), p.to_owned()]);
+        }
+        args
+    };
+    let spent = stage_group(&[
+        TrainStage {
+            number: 4,
+            title: format!("denoiser, linear schedule, {steps} steps"),
+            command: &["train", "diffusion"],
+            run: linear.clone(),
+            steps,
+            args: strings(&["--vq", &v, "--data", &d]),
+            fresh_args: diffusion_args(None),
+        },
+        TrainStage {
+            number: 5,
+            title: format!("denoiser, static-priority schedule, {steps} steps"),
+            command: &["train", "diffusion"],
+            run: static_run.clone(),
+            steps,
+            args: strings(&["--vq", &v, "--data", &d]),
+            fresh_args: diffusion_args(Some(&p)),
+        },
+    ])?;
+    (t.linear, t.r#static) = (spent[0], spent[1]);
 
     // The evaluation and the samples run again when a stage trained now or there is no report yet.
     let trained_now = [t.data, t.vq, t.priority, t.linear, t.r#static, t.evaluator].iter().any(|&s| s > 0.0);
@@ -550,7 +606,10 @@ fn report_markdown(plan: &Plan, report: &Report, bar: &QualityBar, t: &Timings) 
     for (k, v) in rows {
         s.push_str(&format!("| {k} | {v} |\n"));
     }
-    s.push_str("\n## Timings (seconds; 0: kept from an earlier run)\n\n| stage | s |\n|---|---|\n");
+    s.push_str(
+        "\n## Timings (seconds; 0: kept from an earlier run)\n\nThe VQ-VAE and the evaluator trained side by side, as \
+         did the two denoisers (one process each), so the total is less than the sum.\n\n| stage | s |\n|---|---|\n",
+    );
     for (k, v) in [
         ("data", t.data),
         ("VQ-VAE", t.vq),

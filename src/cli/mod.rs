@@ -13,6 +13,7 @@ pub mod generate;
 pub mod metrics;
 pub mod motion;
 pub mod priority;
+pub mod side_by_side;
 pub mod tokenize;
 pub mod train;
 pub mod train_diffusion;
