@@ -1,6 +1,6 @@
 //! `m2dm demo` end to end with a micro plan (the numbers are meaningless at these sizes; the stages, the
 //! report's structure, continuing a demo and the errors are what is tested). The full plan's quality bar is
-//! measured by hand (README, issue notes): it takes 15 minutes.
+//! measured by hand (README, issue notes): it takes about 12 minutes.
 
 #![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
 
