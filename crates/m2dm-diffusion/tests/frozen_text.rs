@@ -4,13 +4,15 @@
 //! same model, record and reload its encoder, and report a missing one by name.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
+use common::{N, config, dataset, padded, toy};
 use m2dm_core::run::{RunDir, Silent};
 use m2dm_core::text::{TextEncoder, TextEncoderChoice};
-use m2dm_diffusion::data::{TokenDataset, TokenExample};
 use m2dm_diffusion::model::{Denoise, DiffusionModel};
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
@@ -21,25 +23,6 @@ type AB = Autodiff<B>;
 /// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-const CODES: usize = 16;
-const N: usize = 12;
-
-fn toy() -> Vec<(&'static str, Vec<u32>)> {
-    vec![
-        ("a person walks forward", vec![1, 2, 3, 4, 5, 6, 7, 8]),
-        ("someone jumps up and down", vec![9, 9, 10, 11, 10, 11]),
-        ("a man waves his right hand", vec![12, 13, 14, 15, 14, 13, 12, 0, 1, 2]),
-    ]
-}
-
-fn dataset() -> TokenDataset {
-    let items = (0..4)
-        .flat_map(|_| toy())
-        .map(|(caption, tokens)| TokenExample { tokens, captions: vec![caption.to_owned()] })
-        .collect();
-    TokenDataset::new(CODES, items).unwrap()
-}
-
 fn encoder_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/text/minilm_tiny").canonicalize().unwrap()
 }
@@ -48,16 +31,7 @@ fn encoder_dir() -> PathBuf {
 fn setup(steps: u64) -> (DiffusionTrainConfig, TextConditioning) {
     let choice: TextEncoderChoice = format!("minilm:{}", encoder_dir().display()).parse().unwrap();
     let frozen = choice.load::<B>(&Default::default()).unwrap().unwrap();
-    let mut config = DiffusionTrainConfig::tiny();
-    config.model.denoiser.max_tokens = N;
-    config.batch_size = 12;
-    config.steps = steps;
-    config.warmup_steps = 20;
-    config.log_every = 50;
-    config.val_every = 1000;
-    config.checkpoint_every = 1000;
-    config.seed = 3;
-    let config = config.for_frozen_text(&dataset(), choice, TextEncoder::<B>::dim(&frozen));
+    let config = config(steps).for_frozen_text(&dataset(), choice, TextEncoder::<B>::dim(&frozen));
     (config, TextConditioning::Frozen(frozen))
 }
 
@@ -96,8 +70,7 @@ fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_
     .unwrap();
     let (mut hits, mut total) = (0, 0);
     for ((_, want), got) in toy().iter().zip(&out) {
-        let mut want = want.clone();
-        want.resize(N, CODES as u32);
+        let want = padded(want);
         hits += want.iter().zip(&got.ids).filter(|(a, b)| a == b).count();
         total += N;
     }

@@ -3,13 +3,15 @@
 //! contracts (guidance 1, fixed length, inpainting, seeds) on the trained model.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
+use common::{CODES, N, config, dataset, padded, toy};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_diffusion::data::{TokenDataset, TokenExample};
 use m2dm_diffusion::model::Denoise;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
-use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
+use m2dm_diffusion::train::{TextConditioning, load_run, train};
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
@@ -17,48 +19,10 @@ type AB = Autodiff<B>;
 /// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-const CODES: usize = 16;
-const N: usize = 12;
-
-fn toy() -> Vec<(&'static str, Vec<u32>)> {
-    vec![
-        ("a person walks forward", vec![1, 2, 3, 4, 5, 6, 7, 8]),
-        ("someone jumps up and down", vec![9, 9, 10, 11, 10, 11]),
-        ("a man waves his right hand", vec![12, 13, 14, 15, 14, 13, 12, 0, 1, 2]),
-    ]
-}
-
-fn dataset() -> TokenDataset {
-    let items = (0..4)
-        .flat_map(|_| toy())
-        .map(|(caption, tokens)| TokenExample { tokens, captions: vec![caption.to_owned()] })
-        .collect();
-    TokenDataset::new(CODES, items).unwrap()
-}
-
-fn config(steps: u64) -> DiffusionTrainConfig {
-    let mut config = DiffusionTrainConfig::tiny();
-    config.model.denoiser.max_tokens = N;
-    config.batch_size = 12;
-    config.steps = steps;
-    config.warmup_steps = 20;
-    config.log_every = 50;
-    config.val_every = 1000;
-    config.checkpoint_every = 1000;
-    config.seed = 3;
-    config
-}
-
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("m2dm-diffusion-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     dir
-}
-
-fn padded(tokens: &[u32]) -> Vec<u32> {
-    let mut ids = tokens.to_vec();
-    ids.resize(N, CODES as u32);
-    ids
 }
 
 #[test]

@@ -1,0 +1,50 @@
+//! The toy task shared by tests/toy.rs and tests/frozen_text.rs: three captions, each with a fixed token
+//! sequence, and the tiny training config that learns them.
+#![allow(clippy::unwrap_used, dead_code)]
+
+use m2dm_diffusion::data::{TokenDataset, TokenExample};
+use m2dm_diffusion::train::DiffusionTrainConfig;
+
+/// Codebook size of the toy.
+pub const CODES: usize = 16;
+/// Sequence length of the toy.
+pub const N: usize = 12;
+
+/// The captions and their token sequences.
+pub fn toy() -> Vec<(&'static str, Vec<u32>)> {
+    vec![
+        ("a person walks forward", vec![1, 2, 3, 4, 5, 6, 7, 8]),
+        ("someone jumps up and down", vec![9, 9, 10, 11, 10, 11]),
+        ("a man waves his right hand", vec![12, 13, 14, 15, 14, 13, 12, 0, 1, 2]),
+    ]
+}
+
+/// The toy four times over.
+pub fn dataset() -> TokenDataset {
+    let items = (0..4)
+        .flat_map(|_| toy())
+        .map(|(caption, tokens)| TokenExample { tokens, captions: vec![caption.to_owned()] })
+        .collect();
+    TokenDataset::new(CODES, items).unwrap()
+}
+
+/// The tiny config for the toy, with `steps` steps (sizes from the data not yet filled in).
+pub fn config(steps: u64) -> DiffusionTrainConfig {
+    let mut config = DiffusionTrainConfig::tiny();
+    config.model.denoiser.max_tokens = N;
+    config.batch_size = 12;
+    config.steps = steps;
+    config.warmup_steps = 20;
+    config.log_every = 50;
+    config.val_every = 1000;
+    config.checkpoint_every = 1000;
+    config.seed = 3;
+    config
+}
+
+/// `tokens` padded with `[PAD]` to `N`.
+pub fn padded(tokens: &[u32]) -> Vec<u32> {
+    let mut ids = tokens.to_vec();
+    ids.resize(N, CODES as u32);
+    ids
+}
