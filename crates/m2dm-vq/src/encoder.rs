@@ -2,11 +2,10 @@
 //! documentation for the design).
 
 use burn::module::Module;
-use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput};
+use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Tensor, backend::Backend};
-use m2dm_core::nn::linear;
+use m2dm_core::nn::{gelu, linear, transformer_encoder};
 
 use crate::VqVaeConfig;
 use crate::sequence::{div_ceil, pad_mask, sinusoids, stage_factors, zero_padding};
@@ -138,7 +137,7 @@ impl<B: Backend> MotionEncoder<B> {
         let [_, tokens, width] = h.dims();
         let pad = pad_mask(&valid, tokens, &device);
         let h = h + sinusoids(tokens, width, &device);
-        let h = self.transformer.forward(TransformerEncoderInput::new(h).mask_pad(pad.clone()));
+        let h = transformer_encoder(&self.transformer, h, Some(pad.clone()));
         let z = linear(&self.output, self.norm.forward(h)); // [batch, tokens, d]
         zero_padding(z, &pad)
     }
@@ -205,7 +204,7 @@ impl<B: Backend> MotionDecoder<B> {
         let h = zero_padding(linear(&self.input, latents * self.input_scale), &pad); // [batch, tokens, width]
         let [batch, _, width] = h.dims();
         let h = h + sinusoids(tokens, width, &device);
-        let h = self.transformer.forward(TransformerEncoderInput::new(h).mask_pad(pad.clone()));
+        let h = transformer_encoder(&self.transformer, h, Some(pad.clone()));
         let mut h = zero_padding(self.norm.forward(h), &pad);
         let mut len = tokens;
         let factors = stage_factors(self.rate);

@@ -2,7 +2,7 @@
 
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
-use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput};
+use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig};
 use burn::nn::{Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig};
 use burn::tensor::{Bool, Int, Tensor, TensorData, backend::Backend};
 
@@ -194,7 +194,7 @@ impl<B: Backend> WordEncoder<B> {
         assert_eq!(padding.dims(), [batch, len], "word encoder: padding mask shape differs from the ids' shape");
         let position = self.position.val().narrow(0, 0, len).unsqueeze::<3>(); // [1, L, dim]
         let x = self.dropout.forward(self.embedding.forward(ids) + position); // [batch, L, dim]
-        let x = self.transformer.forward(TransformerEncoderInput::new(x).mask_pad(padding.clone()));
+        let x = crate::nn::transformer_encoder(&self.transformer, x, Some(padding.clone()));
         let pad3 = padding.clone().unsqueeze_dim::<3>(2).expand([batch, len, self.dim]);
         // A fill, not a product: nothing from padding positions reaches the tokens or the pooled vector.
         let tokens = self.norm.forward(x).mask_fill(pad3, 0.0); // [batch, L, dim]

@@ -4,14 +4,14 @@
 //! The attention layers are burn's [`MultiHeadAttention`] (their records: `query`, `key`, `value`, `output`),
 //! applied by [`attend`] rather than their own `forward`: the same function, with the projections as one GEMM
 //! each over the flattened batch ([`linear`]), and the cross-attention's key and value heads of the text taken
-//! from the [`DenoiserContext`], where [`DenoiserBlock::cross_keys`] computed them once per text.
+//! from the [`DenoiserContext`], where [`DenoiserBlock::cross_keys`] computed them once per text. Both functions
+//! are in [`m2dm_core::nn`], which the VQ-VAE's and the text encoder's transformers use too.
 
 use burn::module::{Initializer, Module};
 use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::quiet_softmax;
-use burn::tensor::{Bool, Tensor, backend::Backend};
-use m2dm_core::nn::linear;
+use burn::tensor::{Tensor, backend::Backend};
+use m2dm_core::nn::{attend, attention_heads as heads, gelu, linear};
 
 use super::{DenoiserConfig, DenoiserContext};
 
@@ -128,59 +128,4 @@ pub struct CrossKeys<B: Backend> {
     pub key: Tensor<B, 4>,
     /// The value heads.
     pub value: Tensor<B, 4>,
-}
-
-/// The projection `layer` of `x` `[batch, len, dim]` split into the heads of `attention`, `[batch, heads, len,
-/// d_k]` (burn's `MultiHeadAttention::attention_linear`, with one GEMM over the flattened batch).
-pub(crate) fn heads<B: Backend>(attention: &MultiHeadAttention<B>, layer: &Linear<B>, x: Tensor<B, 3>) -> Tensor<B, 4> {
-    let [batch, len, dim] = x.dims();
-    layer.forward(x.reshape([batch * len, dim])).reshape([batch, len, attention.n_heads, attention.d_k]).swap_dims(1, 2)
-}
-
-/// burn's `MultiHeadAttention::forward` (its `context` output) for the query `query` `[batch, N, dim]` and the
-/// key and value heads `[batch, heads, L, d_k]` of [`heads`], with the optional padding mask `[batch, L]`
-/// (`true` at padding): scaled dot products, dropout, the mask filled with the layer's `min_float`, softmax, and the
-/// output projection.
-///
-/// The same function, in fewer copies on ndarray: the projections are one GEMM each over the flattened batch, the
-/// scale `1/√d_k` goes to the query or to the scores, whichever is smaller (the same numbers when `d_k` is a power
-/// of 4, as 16 and 64), and the softmax multiplies by the reciprocal of its sum.
-pub(crate) fn attend<B: Backend>(
-    attention: &MultiHeadAttention<B>,
-    query: Tensor<B, 3>,
-    key: Tensor<B, 4>,
-    value: Tensor<B, 4>,
-    mask_pad: Option<Tensor<B, 2, Bool>>,
-) -> Tensor<B, 3> {
-    let [batch, len, dim] = query.dims();
-    let keys = key.dims()[2];
-    let scale = (attention.d_k as f32).sqrt();
-    let query = heads(attention, &attention.query, query);
-    let scores = if attention.d_k < keys {
-        query.div_scalar(scale).matmul(key.transpose())
-    } else {
-        query.matmul(key.transpose()).div_scalar(scale)
-    };
-    let mut scores = attention.dropout.forward(scores); // [batch, heads, N, L]
-    if let Some(mask) = mask_pad {
-        let [mask_batch, keys] = mask.dims();
-        scores = scores.mask_fill(mask.reshape([mask_batch, 1, 1, keys]), attention.min_float);
-    }
-    let weights = if attention.quiet_softmax { quiet_softmax(scores, 3) } else { softmax(scores) };
-    let context = weights.matmul(value).swap_dims(1, 2).reshape([batch * len, dim]);
-    attention.output.forward(context).reshape([batch, len, dim])
-}
-
-/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))` with the maximum detached (burn's
-/// `softmax` divides by the sum, which costs more in the backward pass).
-fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
-    let exp = (x.clone() - x.detach().max_dim(3)).exp();
-    exp.clone() * exp.sum_dim(3).recip()
-}
-
-/// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same
-/// operations, so its forward is the same and its gradient is autodiff's through `erf`, which is exact (burn's own
-/// backward differentiates the tanh approximation instead) and cheaper on ndarray.
-pub(crate) fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
-    (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
 }

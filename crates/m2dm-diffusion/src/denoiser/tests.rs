@@ -364,49 +364,6 @@ fn too_many_tokens_panic_with_a_clear_message() {
 }
 
 #[test]
-fn attention_with_flattened_projections_and_cached_keys_is_burns_attention() {
-    use burn::nn::attention::{MhaInput, MultiHeadAttentionConfig};
-    use burn::tensor::Distribution;
-
-    let device = Default::default();
-    let attention = MultiHeadAttentionConfig::new(16, 4).with_dropout(0.0).init::<TestAutodiffBackend>(&device);
-    let x =
-        Tensor::<TestAutodiffBackend, 3>::random([3, 7, 16], Distribution::Normal(0.0, 1.0), &device).require_grad();
-    let text = Tensor::<TestAutodiffBackend, 3>::random([3, 5, 16], Distribution::Normal(0.0, 1.0), &device);
-    let padding: Vec<bool> = (0..3 * 5).map(|i| i % 5 >= [5, 2, 1][i / 5]).collect();
-    let padding = Tensor::<TestAutodiffBackend, 2, Bool>::from_data(TensorData::new(padding, [3, 5]), &device);
-    let close = |ours: Tensor<TestAutodiffBackend, 3>, theirs: Tensor<TestAutodiffBackend, 3>| {
-        ours.into_data().assert_approx_eq::<f32>(&theirs.into_data(), Tolerance::absolute(1e-5));
-    };
-
-    let self_heads = |h: Tensor<TestAutodiffBackend, 3>| {
-        (
-            super::block::heads(&attention, &attention.key, h.clone()),
-            super::block::heads(&attention, &attention.value, h),
-        )
-    };
-    let (key, value) = self_heads(x.clone());
-    let ours = super::block::attend(&attention, x.clone(), key, value, None);
-    let theirs = attention.forward(MhaInput::self_attn(x.clone())).context;
-    close(ours.clone(), theirs.clone());
-    // The gradients agree too (to the input and to the projections).
-    let (g_ours, g_theirs) = (ours.sin().sum().backward(), theirs.sin().sum().backward());
-    x.grad(&g_ours)
-        .unwrap()
-        .into_data()
-        .assert_approx_eq::<f32>(&x.grad(&g_theirs).unwrap().into_data(), Tolerance::absolute(1e-5));
-    let weight = |g| attention.query.weight.grad(g).unwrap().into_data();
-    weight(&g_ours).assert_approx_eq::<f32>(&weight(&g_theirs), Tolerance::absolute(1e-5));
-
-    // Cross-attention to padded text, with the key and value heads computed once.
-    let key = super::block::heads(&attention, &attention.key, text.clone());
-    let value = super::block::heads(&attention, &attention.value, text.clone());
-    let ours = super::block::attend(&attention, x.clone(), key, value, Some(padding.clone()));
-    let theirs = attention.forward(MhaInput::new(x, text.clone(), text).mask_pad(padding)).context;
-    close(ours, theirs);
-}
-
-#[test]
 fn the_context_holds_each_blocks_cross_keys() {
     let device = Default::default();
     let model = tiny::<TestBackend>(&device);
@@ -419,32 +376,4 @@ fn the_context_holds_each_blocks_cross_keys() {
         assert_eq!(floats(cross.key.clone()), floats(fresh.key));
         assert_eq!(floats(cross.value.clone()), floats(fresh.value));
     }
-}
-
-#[test]
-fn gelu_is_burns_gelu_with_the_exact_gradient() {
-    use burn::tensor::activation;
-    let device = Default::default();
-    let values: Vec<f32> = pseudo_random(64, 5).into_iter().map(|v| 4.0 * v).collect();
-    let x = Tensor::<TestAutodiffBackend, 1>::from_data(TensorData::new(values.clone(), [64]), &device).require_grad();
-    assert_eq!(floats(super::block::gelu(x.clone())), floats(activation::gelu(x.clone())));
-    let grads = super::block::gelu(x.clone()).sum().backward();
-    let grad = floats(x.grad(&grads).unwrap());
-    for (&v, &g) in values.iter().zip(&grad) {
-        // d/dx x·Φ(x) = Φ(x) + x·φ(x).
-        let v = f64::from(v);
-        let pdf = (-v * v / 2.0).exp() / (2.0 * std::f64::consts::PI).sqrt();
-        let cdf = 0.5 * (1.0 + erf(v / std::f64::consts::SQRT_2));
-        assert!((f64::from(g) - (cdf + v * pdf)).abs() < 1e-5, "x = {v}: {g} vs {}", cdf + v * pdf);
-    }
-}
-
-/// erf by its Maclaurin series (|x| < 3 here, where 60 terms are exact to f64 rounding).
-fn erf(x: f64) -> f64 {
-    let (mut term, mut sum) = (x, x);
-    for n in 1..60 {
-        term *= -x * x / n as f64;
-        sum += term / (2 * n + 1) as f64;
-    }
-    sum * 2.0 / std::f64::consts::PI.sqrt()
 }

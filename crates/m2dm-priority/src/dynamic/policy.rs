@@ -12,7 +12,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput};
+use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig};
 use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor, TensorData};
@@ -200,7 +200,7 @@ impl<B: Backend> MaskingPolicy<B> {
         let positions =
             Tensor::<B, 1, Int>::arange(0..tokens as i64, &device).reshape([1, tokens]).repeat_dim(0, batch);
         let x = self.codes.forward(ids) + self.states.forward(state) + self.positions.forward(positions); // [b, n, d]
-        let x = self.encoder.forward(TransformerEncoderInput::new(x).mask_pad(padding.clone()));
+        let x = m2dm_core::nn::transformer_encoder(&self.encoder, x, Some(padding.clone()));
         let logits = self.head.forward(self.norm.forward(x)).squeeze_dim::<2>(2); // [batch, tokens]
         logits.mask_fill(masked.bool_or(padding), UNAVAILABLE_LOGIT)
     }
