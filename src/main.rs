@@ -10,7 +10,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     let args = m2dm::cli::Cli::parse();
-    match m2dm::cli::run(args) {
+    match m2dm::backend::run_in_compute_pool(|| m2dm::cli::run(args)).and_then(|result| result) {
         Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err}");

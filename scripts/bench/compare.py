@@ -7,7 +7,8 @@ each run's median) and of the peak RSS, and writes everything as JSON.
 
 It calls the release binary; build it first (that is the user's step):
 
-    cargo build --release                       # CPU (ndarray)
+    cargo build --release                       # CPU (ndarray, matrixmultiply's GEMM)
+    cargo build --release --features openblas   # CPU (ndarray, the system OpenBLAS's GEMM: libopenblas-dev)
     cargo build --release --features wgpu       # for --device cuda: m2dm on wgpu, torch on CUDA
 
     python scripts/bench/compare.py --preset tiny --iters 3           # a quick check
@@ -84,8 +85,10 @@ def run_side(side: str, args, workload: dict) -> dict:
     env = dict(os.environ)
     if side == "m2dm":
         argv = [str(args.m2dm), "bench", *cmd]
-        # burn's ndarray backend parallelises with rayon where its multi-threads feature is on.
-        env.setdefault("RAYON_NUM_THREADS", str(args.threads))
+        # m2dm's CPU threads: rayon's pool (burn-ndarray's kernels), matrixmultiply's GEMM, OpenBLAS's with the
+        # `openblas` feature (src/backend.rs).
+        for variable in ("RAYON_NUM_THREADS", "MATMUL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            env.setdefault(variable, str(args.threads))
     else:
         argv = [args.python, str(REFERENCE), "--threads", str(args.threads), "--device", args.device, *cmd]
     started = time.perf_counter()

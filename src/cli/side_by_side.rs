@@ -1,9 +1,11 @@
 //! Training runs side by side: `m2dm train ...` commands as child processes, with one progress bar each.
 //!
-//! burn-ndarray, as m2dm builds it, computes on one thread, so independent trainings (the demo's VQ-VAE and
-//! evaluator, its two denoisers) finish in about the time of the longer one when they run at once on a machine
-//! with two cores or more. Each runs in a process of its own rather than a thread: the ndarray backend's random
-//! number generator is global to a process, and a seed must give the same weights as the run alone would.
+//! A small model's training step keeps one core busy but not two (its products are too small to split well), so
+//! independent trainings (the demo's VQ-VAE and evaluator, its two denoisers) finish sooner side by side, each on
+//! its share of the cores, than one after the other on all of them. Each child gets `cores / jobs` compute threads
+//! (at least one) through [`THREAD_VARIABLES`](crate::backend::THREAD_VARIABLES), unless the environment already
+//! sets them. Each runs in a process of its own rather than a thread: the ndarray backend's random number
+//! generator is global to a process, and a seed must give the same weights as the run alone would.
 //!
 //! A child's output (its progress and summary) goes to a log file beside its run directory; the bars follow the
 //! steps in the run's `log.jsonl`. When a child fails, the others are stopped (they resume from their checkpoints
@@ -51,10 +53,22 @@ fn tail(path: &Path, lines: usize) -> String {
     all[all.len().saturating_sub(lines)..].join("\n")
 }
 
-fn spawn(exe: &Path, job: &Job) -> anyhow::Result<Child> {
+/// The compute threads of each of `jobs` children: the cores shared out, at least one each.
+fn threads_each(jobs: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    (cores / jobs.max(1)).max(1)
+}
+
+fn spawn(exe: &Path, job: &Job, threads: usize) -> anyhow::Result<Child> {
     let log = File::create(&job.log).with_context(|| format!("cannot create {}", job.log.display()))?;
     let err = log.try_clone().with_context(|| format!("cannot write {}", job.log.display()))?;
-    Command::new(exe)
+    let mut command = Command::new(exe);
+    for variable in crate::backend::THREAD_VARIABLES {
+        if std::env::var_os(variable).is_none() {
+            command.env(variable, threads.to_string());
+        }
+    }
+    command
         .args(&job.args)
         .stdin(Stdio::null())
         .stdout(log)
@@ -80,7 +94,7 @@ pub fn run_side_by_side(jobs: &[Job]) -> anyhow::Result<Vec<f64>> {
         let bar = multi.add(ProgressBar::new(job.steps));
         bar.set_style(style.clone());
         bar.set_prefix(job.label.clone());
-        match spawn(&exe, job) {
+        match spawn(&exe, job, threads_each(jobs.len())) {
             Ok(child) => running.push((child, bar)),
             Err(e) => {
                 stop(&mut running);
