@@ -59,6 +59,49 @@ pub trait Denoise<B: Backend> {
     }
 }
 
+/// A [`Denoiser`] with a text encoder in front: the models of this module, which differ only in how they encode
+/// text. Implementing it gives [`Denoise`], with everything but the text features
+/// ([`text_features`](Self::text_features)) done by the denoiser.
+pub trait DenoiserWithText<B: Backend> {
+    /// The denoiser.
+    fn denoiser(&self) -> &Denoiser<B>;
+    /// Text features of a batch of captions: what [`Denoise::encode_text`] gives.
+    ///
+    /// # Errors
+    ///
+    /// What the text encoder reports (an empty caption, for one).
+    fn text_features(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error>;
+}
+
+impl<B: Backend, M: DenoiserWithText<B>> Denoise<B> for M {
+    type Context = DenoiserContext<B>;
+
+    fn num_codes(&self) -> usize {
+        self.denoiser().num_codes()
+    }
+
+    fn max_tokens(&self) -> usize {
+        self.denoiser().max_tokens()
+    }
+
+    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+        self.text_features(texts, device)
+    }
+
+    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
+        self.denoiser().context(text, drop_text)
+    }
+
+    fn log_x0_with_context(
+        &self,
+        x_t: Tensor<B, 2, Int>,
+        t: Tensor<B, 1, Int>,
+        context: &DenoiserContext<B>,
+    ) -> Tensor<B, 3> {
+        self.denoiser().forward_with_context(x_t, t, context)
+    }
+}
+
 /// Architecture of a [`TextToTokens`] model.
 #[derive(Config, Debug, PartialEq)]
 pub struct TextToTokensConfig {
@@ -112,32 +155,13 @@ pub struct TextToTokens<B: Backend> {
     pub denoiser: Denoiser<B>,
 }
 
-impl<B: Backend> Denoise<B> for TextToTokens<B> {
-    type Context = DenoiserContext<B>;
-
-    fn num_codes(&self) -> usize {
-        self.denoiser.num_codes()
+impl<B: Backend> DenoiserWithText<B> for TextToTokens<B> {
+    fn denoiser(&self) -> &Denoiser<B> {
+        &self.denoiser
     }
 
-    fn max_tokens(&self) -> usize {
-        self.denoiser.max_tokens()
-    }
-
-    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+    fn text_features(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
         Ok(self.text.encode(texts, device)?)
-    }
-
-    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
-        self.denoiser.context(text, drop_text)
-    }
-
-    fn log_x0_with_context(
-        &self,
-        x_t: Tensor<B, 2, Int>,
-        t: Tensor<B, 1, Int>,
-        context: &DenoiserContext<B>,
-    ) -> Tensor<B, 3> {
-        self.denoiser.forward_with_context(x_t, t, context)
     }
 }
 
@@ -176,32 +200,13 @@ impl<B: Backend> FrozenTextToTokens<B> {
     }
 }
 
-impl<B: Backend> Denoise<B> for FrozenTextToTokens<B> {
-    type Context = DenoiserContext<B>;
-
-    fn num_codes(&self) -> usize {
-        self.denoiser.num_codes()
+impl<B: Backend> DenoiserWithText<B> for FrozenTextToTokens<B> {
+    fn denoiser(&self) -> &Denoiser<B> {
+        &self.denoiser
     }
 
-    fn max_tokens(&self) -> usize {
-        self.denoiser.max_tokens()
-    }
-
-    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+    fn text_features(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
         Ok(self.text.encode(texts, device)?)
-    }
-
-    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
-        self.denoiser.context(text, drop_text)
-    }
-
-    fn log_x0_with_context(
-        &self,
-        x_t: Tensor<B, 2, Int>,
-        t: Tensor<B, 1, Int>,
-        context: &DenoiserContext<B>,
-    ) -> Tensor<B, 3> {
-        self.denoiser.forward_with_context(x_t, t, context)
     }
 }
 
@@ -215,45 +220,19 @@ pub enum DiffusionModel<B: Backend> {
     Frozen(FrozenTextToTokens<B>),
 }
 
-impl<B: Backend> DiffusionModel<B> {
-    /// The denoiser.
-    pub fn denoiser(&self) -> &Denoiser<B> {
+impl<B: Backend> DenoiserWithText<B> for DiffusionModel<B> {
+    fn denoiser(&self) -> &Denoiser<B> {
         match self {
             DiffusionModel::Words(m) => &m.denoiser,
             DiffusionModel::Frozen(m) => &m.denoiser,
         }
     }
-}
 
-impl<B: Backend> Denoise<B> for DiffusionModel<B> {
-    type Context = DenoiserContext<B>;
-
-    fn num_codes(&self) -> usize {
-        self.denoiser().num_codes()
-    }
-
-    fn max_tokens(&self) -> usize {
-        self.denoiser().max_tokens()
-    }
-
-    fn encode_text(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
+    fn text_features(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>, Error> {
         match self {
-            DiffusionModel::Words(m) => m.encode_text(texts, device),
-            DiffusionModel::Frozen(m) => m.encode_text(texts, device),
+            DiffusionModel::Words(m) => m.text_features(texts, device),
+            DiffusionModel::Frozen(m) => m.text_features(texts, device),
         }
-    }
-
-    fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
-        self.denoiser().context(text, drop_text)
-    }
-
-    fn log_x0_with_context(
-        &self,
-        x_t: Tensor<B, 2, Int>,
-        t: Tensor<B, 1, Int>,
-        context: &DenoiserContext<B>,
-    ) -> Tensor<B, 3> {
-        self.denoiser().forward_with_context(x_t, t, context)
     }
 }
 
