@@ -104,15 +104,24 @@ fn micro_vq(tmp: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
     (data, run)
 }
 
+/// `DIR/diffusion.json`: a micro diffusion config of `steps` steps (batch 4, validation at the end, checkpoints
+/// every 2 steps).
+fn micro_diffusion_config(dir: &std::path::Path, steps: usize) -> std::path::PathBuf {
+    let config = dir.join("diffusion.json");
+    let micro = format!(
+        r#"{{"batch_size": 4, "steps": {steps}, "warmup_steps": 1, "log_every": 1, "val_every": {steps},
+        "val_batches": 1, "checkpoint_every": 2}}"#
+    );
+    std::fs::write(&config, micro).unwrap();
+    config
+}
+
 #[test]
 fn train_diffusion_and_generate_from_the_command_line() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, vq) = micro_vq(tmp.path());
     let run = tmp.path().join("diffusion");
-    let config = tmp.path().join("diffusion.json");
-    let micro = r#"{"batch_size": 4, "steps": 3, "warmup_steps": 1, "log_every": 1, "val_every": 3, "val_batches": 1,
-        "checkpoint_every": 2}"#;
-    std::fs::write(&config, micro).unwrap();
+    let config = micro_diffusion_config(tmp.path(), 3);
 
     // Priorities for another codebook are refused before anything is written.
     let bad_priority = tmp.path().join("PRIORITY.json");
@@ -210,10 +219,7 @@ fn train_diffusion_on_a_frozen_text_encoder_from_the_command_line() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, vq) = micro_vq(tmp.path());
     let run = tmp.path().join("minilm");
-    let config = tmp.path().join("diffusion.json");
-    let micro = r#"{"batch_size": 4, "steps": 4, "warmup_steps": 1, "log_every": 1, "val_every": 4, "val_batches": 1,
-        "checkpoint_every": 2}"#;
-    std::fs::write(&config, micro).unwrap();
+    let config = micro_diffusion_config(tmp.path(), 4);
     let encoder = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/text/minilm_tiny");
     let choice = format!("minilm:{}", s(&encoder));
     let train = |extra: &[&str]| {
