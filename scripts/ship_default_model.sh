@@ -11,7 +11,7 @@ cargo run --release -- demo --out "$demo" --plan models/plan.json
 new=models/default.new
 rm -rf "$new"
 mkdir -p "$new/vq"
-cp "$demo"/static/{config.json,model.mpk,vocabulary.json,priorities.json,log.jsonl} "$new/"
+cp "$demo"/static/{config.json,run.json,model.mpk,vocabulary.json,priorities.json,log.jsonl} "$new/"
 cp "$demo"/static/vq/{config.json,model.mpk,Mean.npy,Std.npy} "$new/vq/"
 cp "$demo"/vq/log.jsonl "$new/vq/"
 cp "$demo"/report.json "$new/demo_report.json"

@@ -79,7 +79,8 @@ fn synthetic_dataset_passes_check_and_a_corrupted_copy_fails_naming_the_files() 
     let a = npy::read_f32(&feat(&ids[1])).unwrap();
     let mut data = a.data.clone();
     data[5] = f32::NAN;
-    npy::write_f32(&feat(&ids[1]), &a.shape, &data).unwrap();
+    // Written raw: m2dm itself never writes a NaN.
+    std::fs::write(feat(&ids[1]), npy::to_bytes(&a.shape, &data).unwrap()).unwrap();
     std::fs::remove_file(dir.join("texts").join(format!("{}.txt", ids[2]))).unwrap();
     std::fs::write(dir.join("val.txt"), "").unwrap();
 

@@ -310,7 +310,8 @@ fn cli_refuses_bad_input_with_clear_errors() {
     let nan = tmp.path().join("nan.npy");
     let mut data = vec![0.5; 3 * 22 * 3];
     data[7] = f32::NAN;
-    npy::write_f32(&nan, &[3, 22, 3], &data).unwrap();
+    // Written raw: m2dm itself never writes a NaN.
+    std::fs::write(&nan, npy::to_bytes(&[3, 22, 3], &data).unwrap()).unwrap();
     let e = run(&["--joints", s(&nan)]);
     assert!(e.contains("nan.npy") && e.contains("not finite"), "{e}");
 

@@ -104,7 +104,8 @@ fn bad_input_gets_a_clear_error_naming_the_file() {
     let (text, motion, gt, mm) = (fixture("text.npy"), fixture("motion.npy"), fixture("gt.npy"), fixture("mm.npy"));
     let write = |name: &str, shape: &[usize], data: &[f32]| {
         let p = tmp.path().join(name);
-        npy::write_f32(&p, shape, data).unwrap();
+        // Written raw: one of them holds a NaN, which m2dm itself never writes.
+        std::fs::write(&p, npy::to_bytes(shape, data).unwrap()).unwrap();
         p
     };
 

@@ -148,6 +148,14 @@ pub fn run(cmd: DataCommand) -> anyhow::Result<ExitCode> {
                     list.join(", ")
                 );
             }
+            if !r.constant_dims.is_empty() {
+                eprintln!(
+                    "warning: {} feature dimension(s) do not vary over these clips (first: {:?}); Std.npy holds 1 for \
+                     them, so they are only centred",
+                    r.constant_dims.len(),
+                    &r.constant_dims[..r.constant_dims.len().min(8)]
+                );
+            }
             if !r.unused_captions.is_empty() {
                 eprintln!("warning: captions for stems without a BVH file: {}", r.unused_captions.join(", "));
             }

@@ -25,7 +25,9 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use m2dm_core::dataset::check_dir;
 use m2dm_core::npy::write_atomic;
+use m2dm_core::run::RunDir;
 use m2dm_core::synth::{SynthConfig, write_dataset};
 use m2dm_eval::protocol::Interval;
 use serde::{Deserialize, Serialize};
@@ -228,9 +230,23 @@ fn quality_bar(rows: &Value) -> QualityBar {
 }
 
 /// A training stage's state in its run directory.
+///
+/// A kept `model.mpk` must be the one the run wrote (its fingerprint in `run.json`): a damaged or truncated one is
+/// not trusted, and the stage resumes from its checkpoint, which writes the model again.
 fn stage_state(run: &Path) -> StageState {
+    let intact =
+        |dir: &Path| RunDir::open(dir).and_then(|r| r.verify_files("model.mpk").map(|()| r.records("model.mpk")));
     if run.join("model.mpk").is_file() {
-        StageState::Done
+        match intact(run) {
+            Ok(true) => StageState::Done,
+            Ok(false) | Err(_) => {
+                eprintln!(
+                    "warning: {} is not the model its run wrote; resuming the run to write it again",
+                    run.join("model.mpk").display()
+                );
+                StageState::Resume
+            }
+        }
     } else if run.join("config.json").is_file() {
         StageState::Resume
     } else {
@@ -381,7 +397,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     let evaluator = out.join("evaluator");
     let mut t = Timings::default();
 
-    let data_state = if data.join("synth.json").is_file() { StageState::Done } else { StageState::Fresh };
+    // A kept stage is checked, not trusted: the dataset must pass `data check`, the priorities must load.
+    let data_state = if !data.join("synth.json").is_file() {
+        StageState::Fresh
+    } else if check_dir(&data, m2dm_core::DatasetKind::HumanMl3d).is_ok_and(|r| r.is_ok()) {
+        StageState::Done
+    } else {
+        eprintln!("warning: the kept dataset {} has problems (`m2dm data check`); writing it again", data.display());
+        StageState::Fresh
+    };
     t.data = stage(1, &format!("synthetic dataset, {} clips", plan.clips), data_state, |_| {
         if data.exists() {
             std::fs::remove_dir_all(&data).with_context(|| format!("cannot remove the partial {}", data.display()))?;
@@ -415,14 +439,22 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     ])?;
     (t.vq, t.evaluator) = (spent[0], spent[1]);
 
-    let priority_state = if priority.is_file() { StageState::Done } else { StageState::Fresh };
+    let priority_state = match m2dm_priority::Priorities::load(&priority) {
+        Ok(_) => StageState::Done,
+        Err(_) if priority.exists() => {
+            eprintln!("warning: the kept {} does not load; computing it again", priority.display());
+            StageState::Fresh
+        }
+        Err(_) => StageState::Fresh,
+    };
     t.priority = stage(3, "static priorities (tokenising every split)", priority_state, |_| {
         let args = StaticArgs {
             vq: vq.clone(),
             data: data.clone(),
             measure: StaticMeasure::SelfInformation,
             out: priority.clone(),
-            force: false,
+            // Only a missing or damaged file is written here.
+            force: true,
         };
         static_priority_file(&args).map(drop)
     })?;
@@ -510,6 +542,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             count: 1,
             out: samples.join(slug(prompt)),
             no_render: false,
+            // The demo's own folder (checked by `prepare`): its samples are replaced.
+            force: true,
         };
         crate::cli::generate::run(args).with_context(|| format!("demo stage 7 (generating {prompt:?})"))?;
     }
@@ -659,6 +693,20 @@ mod tests {
     fn report_rows_are_renamed_for_report_json() {
         assert_eq!(row_key("reconstruction"), "vq_reconstruction");
         assert_eq!(row_key("static"), "static");
+    }
+
+    #[test]
+    fn a_kept_stage_is_trusted_only_while_its_model_is_the_one_its_run_wrote() {
+        let dir = tempfile::tempdir().unwrap();
+        let run_dir = dir.path().join("vq");
+        assert_eq!(stage_state(&run_dir), StageState::Fresh);
+        let run = RunDir::start(&run_dir, "vq", "{}", Default::default()).unwrap();
+        assert_eq!(stage_state(&run_dir), StageState::Resume);
+        run.write_file("model.mpk", &[7u8; 1000]).unwrap();
+        drop(run);
+        assert_eq!(stage_state(&run_dir), StageState::Done);
+        std::fs::write(run_dir.join("model.mpk"), [7u8; 500]).unwrap();
+        assert_eq!(stage_state(&run_dir), StageState::Resume, "a truncated model.mpk is not kept");
     }
 
     #[test]

@@ -13,6 +13,7 @@ use clap::Args;
 use m2dm_core::Features;
 use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::npy;
+use m2dm_core::run::RunDir;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample};
 use m2dm_diffusion::train::{TrainedDiffusion, load_run};
 use m2dm_vq::train::TrainedVq;
@@ -59,6 +60,10 @@ pub struct GenerateArgs {
     /// Do not write motion.bvh and motion.gif.
     #[arg(long)]
     pub no_render: bool,
+    /// Write into --out even when it holds files that are not an earlier `m2dm generate` output (files of the
+    /// same names are replaced).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The shipped default model: `models/default` in the source tree this binary was built from.
@@ -82,9 +87,17 @@ pub fn model_dir(given: Option<&Path>) -> anyhow::Result<PathBuf> {
     Ok(shipped)
 }
 
+/// `params.json`'s `generator`: what marks a folder as a generation output, which a later `generate` may replace.
+const GENERATOR: &str = "m2dm generate";
+
+/// The files a generation writes into its folder.
+const OUTPUT_FILES: [&str; 6] =
+    ["features.npy", "joints.npy", "tokens.json", "params.json", "motion.bvh", "motion.gif"];
+
 /// `params.json`: what produced a sample.
 #[derive(Clone, Copy, Serialize)]
 struct Params<'a> {
+    generator: &'static str,
     text: &'a str,
     seed: u64,
     steps: usize,
@@ -122,10 +135,12 @@ pub struct Generator {
 impl Generator {
     /// Load a diffusion run and the VQ-VAE copied into it.
     pub fn load(model_dir: &Path) -> anyhow::Result<Generator> {
+        refuse_vq_run(model_dir)?;
         let device = backend::device();
         let diffusion = load_run::<Backend>(model_dir, &device)
             .with_context(|| format!("cannot load the diffusion run {}", model_dir.display()))?;
         let vq_dir = model_dir.join(VQ_DIR);
+        RunDir::open(model_dir)?.verify_files(&format!("{VQ_DIR}/"))?;
         let vq = m2dm_vq::train::load_run::<Backend>(&vq_dir, &device)
             .with_context(|| format!("cannot load the VQ-VAE of {} from {}", model_dir.display(), vq_dir.display()))?;
         if vq.model.codebook_size() != diffusion.config.model.denoiser.num_codes {
@@ -204,6 +219,64 @@ impl Generator {
     }
 }
 
+/// A VQ-VAE run given as `--model` gets a message that says what to pass (a diffusion run), before loading it as
+/// one fails on a missing field. Runs with a manifest say their kind; older ones are told by their config.
+fn refuse_vq_run(model_dir: &Path) -> anyhow::Result<()> {
+    let Ok(run) = RunDir::open(model_dir) else { return Ok(()) };
+    let is_vq = match run.kind() {
+        Some(kind) => kind == "vq",
+        None => !model_dir.join("vocabulary.json").exists() && run.config::<m2dm_vq::train::VqTrainConfig>().is_ok(),
+    };
+    if is_vq {
+        bail!(
+            "{} is a VQ-VAE run (from `m2dm train vq`); --model takes a diffusion run (from `m2dm train diffusion \
+             --vq {}`), which holds its VQ-VAE in vq/",
+            model_dir.display(),
+            model_dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// Whether `dir` holds what an earlier `m2dm generate` wrote: a `params.json` marked as ours and otherwise only
+/// the files a generation writes, or only numbered sample folders that are each such an output.
+fn is_generation_output(dir: &Path) -> bool {
+    let Ok(entries) = std::fs::read_dir(dir) else { return false };
+    let names: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let marked = std::fs::read_to_string(dir.join("params.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v["generator"] == GENERATOR);
+    if marked {
+        return names.iter().all(|n| OUTPUT_FILES.contains(&n.as_str()));
+    }
+    !names.is_empty()
+        && names
+            .iter()
+            .all(|n| n.len() == 3 && n.bytes().all(|b| b.is_ascii_digit()) && is_generation_output(&dir.join(n)))
+}
+
+/// Refuse an `--out` that holds files of the user's: it must not exist, be empty, or be an earlier generation
+/// output, unless `force`.
+fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
+    if !out.exists() || force {
+        return Ok(());
+    }
+    if !out.is_dir() {
+        bail!("--out {} exists and is not a directory", out.display());
+    }
+    let empty = std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_none();
+    if !empty && !is_generation_output(out) {
+        bail!(
+            "--out {} holds files that `m2dm generate` did not write; choose a new or empty directory, or pass --force \
+             to write into it (files named {} are replaced)",
+            out.display(),
+            OUTPUT_FILES.join(", ")
+        );
+    }
+    Ok(())
+}
+
 /// Write one sample's files into `dir`.
 fn write_sample(
     generator: &Generator,
@@ -244,6 +317,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
+    check_output_dir(&args.out, args.force)?;
     let started = Instant::now();
     let generator = Generator::load(&model_dir(args.model.as_deref())?)?;
     let config = SampleConfig {
@@ -255,15 +329,20 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     };
     let diffusion_steps = generator.diffusion.schedule.steps();
     config.validate(diffusion_steps)?;
-    let samples = generator.sample(&args.text, args.length, &config, args.count)?;
-    let sampled_in = started.elapsed().as_secs_f64();
-    for (i, sampled) in samples.iter().enumerate() {
+    let model = generator.model_dir.display().to_string();
+    let text_encoder = generator.diffusion.config.text_encoder.to_string();
+    // Each sample is written and reported as soon as it is drawn, so an interrupt keeps what is done.
+    let mut sampled_in = 0.0;
+    for i in 0..args.count {
+        let t = Instant::now();
+        let config = SampleConfig { seed: args.seed + i as u64, ..config.clone() };
+        let sampled = generator.sample(&args.text, args.length, &config, 1)?.remove(0);
+        sampled_in += t.elapsed().as_secs_f64();
         let dir = if args.count == 1 { args.out.clone() } else { args.out.join(format!("{i:03}")) };
-        let model = generator.model_dir.display().to_string();
-        let text_encoder = generator.diffusion.config.text_encoder.to_string();
         let params = Params {
+            generator: GENERATOR,
             text: &args.text,
-            seed: args.seed + i as u64,
+            seed: config.seed,
             steps: config.steps.unwrap_or(diffusion_steps),
             diffusion_steps,
             guidance: args.guidance,
@@ -276,12 +355,12 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
             model: &model,
             backend: backend::NAME,
         };
-        let frames = write_sample(&generator, sampled, &params, &dir, !args.no_render)?;
+        let frames = write_sample(&generator, &sampled, &params, &dir, !args.no_render)?;
         eprintln!("{}: {} tokens, {frames} frames -> {}", i, sampled.tokens.len(), dir.display());
     }
     eprintln!(
         "sampled {} motion(s) in {sampled_in:.1} s, total {:.1} s ({} backend, {})",
-        samples.len(),
+        args.count,
         started.elapsed().as_secs_f64(),
         backend::NAME,
         <Backend as burn::tensor::backend::Backend>::name(&backend::device())

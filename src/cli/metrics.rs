@@ -101,6 +101,13 @@ pub fn run(args: MetricsArgs) -> anyhow::Result<ExitCode> {
     let gt = embeddings(&gt, "--gt")?;
     let (t, m, g) = (args.text.display(), args.motion.display(), args.gt.display());
 
+    if args.batch <= 3 {
+        eprintln!(
+            "warning: --batch {}: R@k for k >= {} is 1 by construction (a batch has {} candidate(s)); published \
+             R-Precision uses batches of 32",
+            args.batch, args.batch, args.batch
+        );
+    }
     let scores = matching_scores(&text, &motion, args.batch)
         .with_context(|| format!("R-Precision and MM-Dist of --text {t} and --motion {m} (--batch {})", args.batch))?;
     let fid = fid(&motion, &gt).with_context(|| format!("FID of --motion {m} against --gt {g}"))?;

@@ -12,6 +12,7 @@ pub mod eval;
 pub mod generate;
 pub mod metrics;
 pub mod motion;
+pub mod paths;
 pub mod priority;
 pub mod side_by_side;
 pub mod tokenize;

@@ -10,6 +10,7 @@ use m2dm_core::features::features_from_joints;
 use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{DatasetKind, Features, Joints, MotionLayout, Skeleton, npy};
 
+use crate::cli::paths::check_distinct;
 use crate::export::{bvh, render};
 use crate::import;
 
@@ -146,6 +147,15 @@ pub enum CameraArg {
     Fixed,
 }
 
+impl MotionInput {
+    /// The input file with its flag, for [`check_distinct`].
+    fn flags(&self) -> Vec<(&'static str, &Path)> {
+        let joints = self.joints.as_deref().map(|p| ("--joints", p));
+        let features = self.features.as_deref().map(|p| ("--features", p));
+        joints.into_iter().chain(features).collect()
+    }
+}
+
 /// Reads `--joints` or `--features` as joints, with the dataset their shape belongs to.
 fn load_motion(input: &MotionInput) -> anyhow::Result<(Joints, DatasetKind, &Path)> {
     let kinds = [DatasetKind::HumanMl3d, DatasetKind::Kit];
@@ -187,6 +197,7 @@ fn load_motion(input: &MotionInput) -> anyhow::Result<(Joints, DatasetKind, &Pat
 pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         MotionCommand::Joints { features, out, kind } => {
+            check_distinct(&[("--features", &features)], &[("--out", &out)])?;
             let layout = kind.layout();
             let f = npy::read_features(&features, layout.dim())?;
             let j = recover_from_ric(&f, &layout)?;
@@ -196,6 +207,7 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             eprintln!("wrote {} ({frames} frames, {} joints)", out.display(), layout.joints);
         }
         MotionCommand::Features { joints, out } => {
+            check_distinct(&[("--joints", &joints)], &[("--out", &out)])?;
             let skeleton = Skeleton::t2m();
             let j = npy::read_joints(&joints, skeleton.len())?;
             let f = features_from_joints(&j, &skeleton)
@@ -206,6 +218,11 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             eprintln!("wrote {} ({frames} frames, {} dims)", out.display(), a.shape[1]);
         }
         MotionCommand::FromBvh { bvh, out, joints_out, map } => {
+            let mut outputs = vec![("--out", out.as_path())];
+            outputs.extend(joints_out.as_deref().map(|p| ("--joints-out", p)));
+            let mut inputs = vec![("--bvh", bvh.as_path())];
+            inputs.extend(map.as_deref().map(|p| ("--map", p)));
+            check_distinct(&inputs, &outputs)?;
             let map = map.as_deref().map(import::map::JointMap::read).transpose()?;
             let m =
                 import::import_file(&bvh, map.as_ref()).with_context(|| format!("cannot import {}", bvh.display()))?;
@@ -230,6 +247,7 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             }
         }
         MotionCommand::Bvh { input, out, fps, units } => {
+            check_distinct(&input.flags(), &[("--out", &out)])?;
             let (joints, _, source) = load_motion(&input)?;
             let units = match units {
                 UnitsArg::M => bvh::Units::Metres,
@@ -240,6 +258,7 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             eprintln!("wrote {} ({} frames at {fps} fps, {units:?})", out.display(), joints.frames());
         }
         MotionCommand::Render { input, out, fps, size, title, camera } => {
+            check_distinct(&input.flags(), &[("--out", &out)])?;
             let (joints, kind, source) = load_motion(&input)?;
             let options = render::RenderOptions {
                 fps: fps.unwrap_or(f64::from(kind.layout().fps)),

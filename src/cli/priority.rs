@@ -23,6 +23,7 @@ use m2dm_vq::train::VqTrainConfig;
 use serde::Serialize;
 
 use crate::backend::{self, Backend, TrainBackend};
+use crate::cli::train::{RunInputs, start_or_resume};
 use crate::cli::train_diffusion::split_tokens;
 use crate::plot::{Curve, curves_png, histogram_png};
 use crate::progress::Bar;
@@ -277,8 +278,11 @@ struct DynamicReport {
 fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
     let k = codebook_size(&args.vq)?;
     let run_dir = args.run.clone().unwrap_or_else(|| default_run_dir(&args.out));
+    let mut inputs = crate::cli::train::data_inputs(&args.data)?;
+    inputs.extend(crate::cli::train::vq_run_inputs(&args.vq)?);
+    let inputs = RunInputs { kind: "priority-dynamic", what: "a masking-agent run", inputs };
     let (config, run) = if args.resume {
-        let run = RunDir::resume(&run_dir)?;
+        let run = start_or_resume(&run_dir, true, "", &inputs)?;
         let config: DynamicConfig =
             run.config().with_context(|| format!("{} is not a dynamic priority run", run_dir.display()))?;
         if config.policy.codebook_size != k {
@@ -296,7 +300,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         }
         refuse_existing(&args.out, args.force)?;
-        let run = RunDir::create(&run_dir, &serde_json::to_string_pretty(&config)?)?;
+        let run = start_or_resume(&run_dir, false, &serde_json::to_string_pretty(&config)?, &inputs)?;
         (config, run)
     };
     let train = sequences(&args.vq, &args.data, Split::Train, k)?;
@@ -364,11 +368,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
 
 /// Reads and checks a PRIORITY.json.
 fn read_priorities(path: &Path) -> anyhow::Result<Priorities> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let priorities: Priorities =
-        serde_json::from_str(&text).with_context(|| format!("{} is not a priority file", path.display()))?;
-    priorities.validate().with_context(|| format!("{} holds invalid priorities", path.display()))?;
-    Ok(priorities)
+    Ok(Priorities::load(path)?)
 }
 
 /// The codes drawn in the schedule plot: `n` of the lowest, middle and highest scores among `candidates`

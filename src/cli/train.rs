@@ -1,5 +1,6 @@
 //! `m2dm train ...`: the training commands.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -131,17 +132,64 @@ pub(crate) fn print_summary(summary: serde_json::Value) -> ExitCode {
     ExitCode::SUCCESS
 }
 
+/// What a training command's run is: its kind in the manifest, and the fingerprints of its inputs, which
+/// `--resume` must find unchanged.
+pub(crate) struct RunInputs {
+    /// The manifest's kind (`vq`, `diffusion`, `evaluator`, `priority-dynamic`).
+    pub kind: &'static str,
+    /// The kind in words, for "is a ... run, not {what}".
+    pub what: &'static str,
+    /// Fingerprints by name (`data/Mean.npy`, `vq-run/model.mpk`, ...).
+    pub inputs: BTreeMap<String, String>,
+}
+
+/// The fingerprints of what a run takes from the dataset in `data` (statistics and splits).
+pub(crate) fn data_inputs(data: &Path) -> anyhow::Result<BTreeMap<String, String>> {
+    m2dm_core::dataset::fingerprints(data).with_context(|| format!("cannot read the dataset {}", data.display()))
+}
+
+/// The fingerprints of what a run takes from the VQ-VAE run `vq`, under `vq-run/NAME`: its config, model and
+/// statistics, and the token files of the splits, when they exist.
+pub(crate) fn vq_run_inputs(vq: &Path) -> anyhow::Result<BTreeMap<String, String>> {
+    let mut out = BTreeMap::new();
+    for name in ["config.json", "model.mpk", "Mean.npy", "Std.npy", "tokens/train.jsonl", "tokens/val.jsonl"] {
+        let path = vq.join(name);
+        if path.is_file() {
+            out.insert(format!("vq-run/{name}"), m2dm_core::fingerprint::of_file(&path)?);
+        }
+    }
+    Ok(out)
+}
+
+/// Start a run of `inputs.kind` in `out` with `config_json`, or, with `resume`, reopen it: it must be of that kind,
+/// and its config and inputs must be those it was started with.
+pub(crate) fn start_or_resume(
+    out: &Path,
+    resume: bool,
+    config_json: &str,
+    inputs: &RunInputs,
+) -> anyhow::Result<RunDir> {
+    if resume {
+        let run = RunDir::resume(out)?;
+        run.expect_kind(inputs.kind, inputs.what)?;
+        run.verify_inputs(&inputs.inputs, "pass the --data (and --vq) the run was started with, or start a new run")?;
+        return Ok(run);
+    }
+    Ok(RunDir::start(out, inputs.kind, config_json, inputs.inputs.clone())?)
+}
+
 /// The config and run directory of a training command. With `resume`, `out` is reopened with the config saved in
-/// it; otherwise `make` builds the config, which `print_config` prints (then `None`: nothing to train), and a new
-/// run directory is created with it.
+/// it (see [`start_or_resume`]); otherwise `make` builds the config, which `print_config` prints (then `None`:
+/// nothing to train), and a new run directory is created with it.
 pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
     out: &Path,
     resume: bool,
     print_config: bool,
+    inputs: impl FnOnce() -> anyhow::Result<RunInputs>,
     make: impl FnOnce() -> anyhow::Result<C>,
 ) -> anyhow::Result<Option<(C, RunDir)>> {
     if resume {
-        let run = RunDir::resume(out)?;
+        let run = start_or_resume(out, true, "", &inputs()?)?;
         let config: C = run.config()?;
         return Ok(Some((config, run)));
     }
@@ -150,7 +198,7 @@ pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
         println!("{}", serde_json::to_string_pretty(&config)?);
         return Ok(None);
     }
-    let run = RunDir::create(out, &serde_json::to_string_pretty(&config)?)?;
+    let run = start_or_resume(out, false, &serde_json::to_string_pretty(&config)?, &inputs()?)?;
     Ok(Some((config, run)))
 }
 
@@ -160,7 +208,9 @@ fn train_vq(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
 
 /// `m2dm train vq` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Value> {
-    let Some((config, run)) = open_run::<VqTrainConfig>(&args.out, args.resume, args.print_config, || vq_config(args))?
+    let inputs = || Ok(RunInputs { kind: "vq", what: "a VQ-VAE run", inputs: data_inputs(&args.data)? });
+    let Some((config, run)) =
+        open_run::<VqTrainConfig>(&args.out, args.resume, args.print_config, inputs, || vq_config(args))?
     else {
         return Ok(serde_json::Value::Null);
     };

@@ -18,7 +18,7 @@ use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
 use serde::Deserialize;
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{Preset, load_split, print_summary};
+use crate::cli::train::{Preset, RunInputs, data_inputs, load_split, print_summary, start_or_resume, vq_run_inputs};
 use crate::progress::Bar;
 
 /// Where a diffusion run keeps its copy of the VQ-VAE.
@@ -65,13 +65,15 @@ pub struct TrainDiffusionArgs {
     pub print_config: bool,
 }
 
-/// The fields of a PRIORITY.json that the schedule needs.
+/// The fields of a PRIORITY.json that the schedule needs (files written by hand may hold only these).
 #[derive(Deserialize)]
 struct PriorityFile {
     scores: Vec<f32>,
     codebook_size: usize,
 }
 
+/// The scores of a PRIORITY.json for a codebook of `codebook_size` codes, checked as the priority crate checks them
+/// ([`m2dm_priority::validate_scores`]).
 fn read_priorities(path: &Path, codebook_size: usize) -> anyhow::Result<Vec<f32>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let file: PriorityFile =
@@ -83,17 +85,8 @@ fn read_priorities(path: &Path, codebook_size: usize) -> anyhow::Result<Vec<f32>
             file.codebook_size
         );
     }
-    if file.scores.len() != codebook_size + 1 {
-        bail!(
-            "{}: expected {} scores (one per code, then [PAD]), found {}",
-            path.display(),
-            codebook_size + 1,
-            file.scores.len()
-        );
-    }
-    if let Some((i, s)) = file.scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
-        bail!("{}: score {i} is {s}; scores must be finite and non-negative", path.display());
-    }
+    m2dm_priority::validate_scores(&file.scores, codebook_size)
+        .with_context(|| format!("{} holds invalid priorities", path.display()))?;
     Ok(file.scores)
 }
 
@@ -126,18 +119,26 @@ fn token_dataset(file: &TokenFile, codebook_size: usize) -> anyhow::Result<Token
     Ok(data)
 }
 
-/// Copy what decoding needs of a VQ-VAE run into `RUN/vq/`.
-fn copy_vq(vq_run: &Path, run: &Path) -> anyhow::Result<()> {
-    let dest = run.join(VQ_DIR);
+/// The files of a VQ-VAE run that decoding needs, copied into `RUN/vq/`.
+pub const VQ_FILES: [&str; 4] = [m2dm_core::run::CONFIG_FILE, m2dm_vq::train::MODEL_FILE, "Mean.npy", "Std.npy"];
+
+/// Copy what decoding needs of a VQ-VAE run into `RUN/vq/`, and record the copies' fingerprints in the run's
+/// manifest, so that loading the run notices a `vq/` swapped for another VQ-VAE.
+fn copy_vq(vq_run: &Path, run: &RunDir) -> anyhow::Result<()> {
+    let dest = run.path().join(VQ_DIR);
     std::fs::create_dir_all(&dest).with_context(|| format!("cannot create {}", dest.display()))?;
-    for name in [m2dm_core::run::CONFIG_FILE, m2dm_vq::train::MODEL_FILE, "Mean.npy", "Std.npy"] {
+    let mut copied = Vec::new();
+    for name in VQ_FILES {
         let from = vq_run.join(name);
         if !from.is_file() {
             bail!("{} is missing: is {} a finished VQ-VAE run?", from.display(), vq_run.display());
         }
         let bytes = std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
         m2dm_core::npy::write_atomic(&dest.join(name), &bytes)?;
+        copied.push(format!("{VQ_DIR}/{name}"));
     }
+    let names: Vec<&str> = copied.iter().map(String::as_str).collect();
+    run.record_files(&names)?;
     Ok(())
 }
 
@@ -170,14 +171,20 @@ pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
 /// `m2dm train diffusion` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<serde_json::Value> {
     let vq_config: m2dm_vq::train::VqTrainConfig = RunDir::open(&args.vq)
-        .and_then(|r| r.config())
+        .and_then(|r| {
+            r.expect_kind("vq", "a VQ-VAE run (pass `m2dm train vq`'s --out as --vq)")?;
+            r.config()
+        })
         .with_context(|| format!("{} is not a VQ-VAE run", args.vq.display()))?;
     let codebook_size = vq_config.model.codebook_size;
     let train_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Train)?, codebook_size)?;
     let val_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Val)?, codebook_size)?;
 
+    let mut inputs = data_inputs(&args.data)?;
+    inputs.extend(vq_run_inputs(&args.vq)?);
+    let inputs = RunInputs { kind: "diffusion", what: "a diffusion run", inputs };
     let (config, run, text, priorities) = if args.resume {
-        let run = RunDir::resume(&args.out)?;
+        let run = start_or_resume(&args.out, true, "", &inputs)?;
         let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
         (trained.config.clone(), run, trained.conditioning(), trained.priorities)
@@ -205,8 +212,8 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);
         }
-        let run = RunDir::create(&args.out, &serde_json::to_string_pretty(&config)?)?;
-        copy_vq(&args.vq, &args.out)?;
+        let run = start_or_resume(&args.out, false, &serde_json::to_string_pretty(&config)?, &inputs)?;
+        copy_vq(&args.vq, &run)?;
         (config, run, text, priorities)
     };
     let text_encoder = match &text {

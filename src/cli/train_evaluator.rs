@@ -12,7 +12,7 @@ use m2dm_core::dataset::Split;
 use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
 
 use crate::backend::{self, TrainBackend};
-use crate::cli::train::{load_split, open_run, print_summary};
+use crate::cli::train::{RunInputs, data_inputs, load_split, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Evaluator sizes.
@@ -96,7 +96,8 @@ pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
 
 /// `m2dm train evaluator` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<serde_json::Value> {
-    let opened = open_run::<EvaluatorTrainConfig>(&args.out, args.resume, args.print_config, || config(args))?;
+    let inputs = || Ok(RunInputs { kind: "evaluator", what: "an evaluator run", inputs: data_inputs(&args.data)? });
+    let opened = open_run::<EvaluatorTrainConfig>(&args.out, args.resume, args.print_config, inputs, || config(args))?;
     let Some((config, run)) = opened else { return Ok(serde_json::Value::Null) };
     let train_data = load_split(&args.data, config.dataset, Split::Train)?;
     let val_data = load_split(&args.data, config.dataset, Split::Val)?;

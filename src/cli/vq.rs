@@ -66,6 +66,7 @@ struct UsageReport<'a> {
 pub fn run(cmd: VqCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         VqCommand::Reconstruct { vq, features, out } => {
+            crate::cli::paths::check_distinct(&[("--features", &features)], &[("--out", &out)])?;
             let device = backend::device();
             let trained = load_run::<Backend>(&vq, &device)?;
             let input = npy::read_features(&features, trained.model.feature_dim())?;

@@ -28,6 +28,13 @@
 //! finite, fewer (or more) frame lines than `Frames:` declares, no frames, a `Frame Time` that
 //! is not positive.
 //!
+//! # Limits
+//!
+//! So that no file can make the importer run out of stack, memory or time, a file may hold at most
+//! [`MAX_JOINTS`] joints (end sites included) nested at most [`MAX_DEPTH`] deep, and a clip may last at most
+//! [`MAX_DURATION_S`] seconds (`(Frames − 1) · Frame Time`); beyond them the file is refused with the line at fault.
+//! Memory for the frames is reserved for what the file holds, never for what `Frames:` claims.
+//!
 //! # Forward kinematics
 //!
 //! A joint's local transform is its translation, then its rotation channels multiplied in the
@@ -45,6 +52,13 @@ use std::path::{Path, PathBuf};
 use m2dm_core::quat::{self, Quat, Vec3};
 
 use super::{Error, Result};
+
+/// Most joints (end sites included) a BVH file may declare; skeletons with fingers and face have a few hundred.
+pub const MAX_JOINTS: usize = 4096;
+/// Deepest nesting of joints a BVH file may have (a human chain is about 10 deep).
+pub const MAX_DEPTH: usize = 256;
+/// Longest clip, in seconds, that is imported (an hour: 72 000 frames at 20 fps).
+pub const MAX_DURATION_S: f64 = 3600.0;
 
 /// A channel of a BVH joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -216,7 +230,7 @@ impl Bvh {
         }
         let mut joints = Vec::new();
         let mut channels = 0;
-        parse_joint(&mut tokens, line, None, &mut joints, &mut channels)?;
+        parse_hierarchy(&mut tokens, line, &mut joints, &mut channels)?;
         if let Some(&(t, line)) = tokens.items.get(tokens.pos) {
             let problem = if t.eq_ignore_ascii_case("ROOT") {
                 "a second ROOT: only files with one root are supported".to_owned()
@@ -252,8 +266,9 @@ impl Bvh {
         let frame_time = parse_number(&time_text)
             .filter(|t| *t > 0.0)
             .ok_or_else(|| err(time_line, format!("`Frame Time: {time_text}` is not a positive number of seconds")))?;
-
-        let mut values = Vec::with_capacity(frames * channels);
+        // Reserve for the frame lines the file holds, not for what `Frames:` claims.
+        let held = lines.len().saturating_sub(motion_line);
+        let mut values = Vec::with_capacity(frames.min(held).saturating_mul(channels));
         let mut found = 0usize;
         let mut last = time_line;
         for (i, l) in rest {
@@ -293,6 +308,18 @@ impl Bvh {
                 ),
             ));
         }
+        // Checked once the frames are known to be there, so a false `Frames:` is reported as what it is.
+        let duration = (frames - 1) as f64 * frame_time;
+        if duration > MAX_DURATION_S {
+            return Err(err(
+                time_line,
+                format!(
+                    "{frames} frames of {frame_time} s last {duration:.0} s; m2dm imports clips of at most \
+                     {MAX_DURATION_S} s (is `Frame Time` in seconds?)"
+                ),
+            ));
+        }
+
         Ok(Bvh { path: path.to_path_buf(), joints, frame_time, channels, values })
     }
 
@@ -449,29 +476,17 @@ fn channel_name(joints: &[Joint], k: usize) -> Option<String> {
     })
 }
 
-/// Parse a joint after its `ROOT`/`JOINT` keyword on `line`: name, `{`, `OFFSET`, `CHANNELS`,
-/// children and end sites, `}`.
-fn parse_joint(
-    tokens: &mut Tokens<'_>,
-    line: usize,
-    parent: Option<usize>,
-    joints: &mut Vec<Joint>,
-    channels: &mut usize,
-) -> Result<()> {
-    let name = tokens.rest_of_line(line);
-    if name.is_empty() {
-        return Err(tokens.err(line, "a joint without a name"));
-    }
-    if let Some(other) = joints.iter().find(|j| j.name == name) {
-        return Err(tokens.err(line, format!("joint `{name}` is defined twice (first on line {})", other.line)));
-    }
-    tokens.expect("{")?;
-    tokens.expect("OFFSET")?;
-    let offset = tokens.vec3(&format!("OFFSET of joint `{name}`"))?;
-    let me = joints.len();
-    joints.push(Joint { name, parent, offset, channels: Vec::new(), first_channel: *channels, end_site: false, line });
-    let mut end_sites = 0;
-    loop {
+/// Parse the hierarchy from the root joint (its `ROOT` keyword on `line`) to its closing brace: for each joint its
+/// name, `{`, `OFFSET`, `CHANNELS`, children and end sites, `}`.
+///
+/// The walk keeps the open joints on a stack of its own instead of recursing, so no nesting can overflow the
+/// program's stack; [`MAX_DEPTH`] and [`MAX_JOINTS`] bound the hierarchy.
+fn parse_hierarchy(tokens: &mut Tokens<'_>, line: usize, joints: &mut Vec<Joint>, channels: &mut usize) -> Result<()> {
+    let mut names = std::collections::HashMap::new();
+    // The open joints, innermost last, each with its count of end sites so far.
+    let mut open: Vec<(usize, usize)> = Vec::new();
+    open_joint(tokens, line, None, &mut open, joints, &mut names, channels)?;
+    while let Some(&(me, _)) = open.last() {
         let (t, l) = tokens.next("`}`")?;
         match t.to_ascii_uppercase().as_str() {
             "CHANNELS" => {
@@ -495,7 +510,7 @@ fn parse_joint(
                 }
                 *channels += n;
             }
-            "JOINT" => parse_joint(tokens, l, Some(me), joints, channels)?,
+            "JOINT" => open_joint(tokens, l, Some(me), &mut open, joints, &mut names, channels)?,
             "END" => {
                 tokens.expect("Site")?;
                 tokens.expect("{")?;
@@ -503,10 +518,21 @@ fn parse_joint(
                 let parent_name = joints[me].name.clone();
                 let offset = tokens.vec3(&format!("OFFSET of the end site of `{parent_name}`"))?;
                 tokens.expect("}")?;
-                end_sites += 1;
+                if joints.len() >= MAX_JOINTS {
+                    return Err(tokens.err(l, format!("more than {MAX_JOINTS} joints")));
+                }
+                let end_sites = match open.last_mut() {
+                    Some((_, n)) => {
+                        *n += 1;
+                        *n
+                    }
+                    None => 1,
+                };
                 let suffix = if end_sites == 1 { String::new() } else { end_sites.to_string() };
+                let name = format!("{parent_name}.end{suffix}");
+                names.entry(name.clone()).or_insert(l);
                 joints.push(Joint {
-                    name: format!("{parent_name}.end{suffix}"),
+                    name,
                     parent: Some(me),
                     offset,
                     channels: Vec::new(),
@@ -515,10 +541,45 @@ fn parse_joint(
                     line: l,
                 });
             }
-            "}" => return Ok(()),
+            "}" => {
+                open.pop();
+            }
             _ => return Err(tokens.err(l, format!("unexpected `{t}` in joint `{}`", joints[me].name))),
         }
     }
+    Ok(())
+}
+
+/// Read a joint's header after its `ROOT`/`JOINT` keyword on `line` (name, `{`, `OFFSET`) and open it.
+fn open_joint(
+    tokens: &mut Tokens<'_>,
+    line: usize,
+    parent: Option<usize>,
+    open: &mut Vec<(usize, usize)>,
+    joints: &mut Vec<Joint>,
+    names: &mut std::collections::HashMap<String, usize>,
+    channels: &mut usize,
+) -> Result<()> {
+    if open.len() >= MAX_DEPTH {
+        return Err(tokens.err(line, format!("joints are nested more than {MAX_DEPTH} deep")));
+    }
+    if joints.len() >= MAX_JOINTS {
+        return Err(tokens.err(line, format!("more than {MAX_JOINTS} joints")));
+    }
+    let name = tokens.rest_of_line(line);
+    if name.is_empty() {
+        return Err(tokens.err(line, "a joint without a name"));
+    }
+    if let Some(first) = names.get(&name) {
+        return Err(tokens.err(line, format!("joint `{name}` is defined twice (first on line {first})")));
+    }
+    names.insert(name.clone(), line);
+    tokens.expect("{")?;
+    tokens.expect("OFFSET")?;
+    let offset = tokens.vec3(&format!("OFFSET of joint `{name}`"))?;
+    open.push((joints.len(), 0));
+    joints.push(Joint { name, parent, offset, channels: Vec::new(), first_channel: *channels, end_site: false, line });
+    Ok(())
 }
 
 #[cfg(test)]
@@ -607,5 +668,36 @@ mod tests {
             assert!(msg.starts_with(&format!("t.bvh:{line}: ")), "{msg}");
             assert!(msg.contains(needle), "{msg}");
         }
+    }
+
+    #[test]
+    fn hostile_headers_are_refused_before_any_large_allocation_or_deep_recursion() {
+        // 100 000 nested joints: refused at the first joint past the limit, without overflowing the stack.
+        let mut deep = String::from("HIERARCHY\nROOT J0\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n");
+        for i in 1..100_000 {
+            deep.push_str(&format!("JOINT J{i}\n{{\nOFFSET 0 1 0\n"));
+        }
+        deep.push_str("MOTION\nFrames: 1\nFrame Time: 0.05\n0 0 0\n");
+        let msg = parse(&deep).unwrap_err().to_string();
+        let line = 6 + 3 * (MAX_DEPTH - 1);
+        assert!(msg.starts_with(&format!("t.bvh:{line}: ")) && msg.contains("nested more than"), "{msg}");
+
+        // `Frames:` far beyond what the file holds: the truncation is reported, nothing huge is reserved.
+        let msg = parse(&SMALL.replace("Frames: 2", "Frames: 1000000000")).unwrap_err().to_string();
+        assert!(msg.contains("truncated") && msg.contains("1000000000"), "{msg}");
+
+        // A Frame Time in milliseconds would resample to millions of frames.
+        let long = SMALL.replace("Frame Time: 0.5", "Frame Time: 4000");
+        let msg = parse(&long).unwrap_err().to_string();
+        assert!(msg.starts_with("t.bvh:18: ") && msg.contains("at most 3600 s"), "{msg}");
+
+        // More joints than any skeleton has, side by side (no depth), each a few bytes.
+        let mut wide = String::from("HIERARCHY\nROOT R\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n");
+        for i in 0..MAX_JOINTS + 10 {
+            wide.push_str(&format!("JOINT W{i}\n{{\nOFFSET 0 1 0\n}}\n"));
+        }
+        wide.push_str("}\nMOTION\nFrames: 1\nFrame Time: 0.05\n0 0 0\n");
+        let msg = parse(&wide).unwrap_err().to_string();
+        assert!(msg.contains(&format!("more than {MAX_JOINTS} joints")), "{msg}");
     }
 }

@@ -103,6 +103,9 @@ pub struct DatasetReport {
     pub out_of_range: Vec<(String, usize)>,
     /// Stems of the captions file that match no BVH file.
     pub unused_captions: Vec<String>,
+    /// Feature dimensions that do not vary over the clips; `Std.npy` holds 1 for them
+    /// ([`MeanStd::unit_std_for_constant_dims`]).
+    pub constant_dims: Vec<usize>,
 }
 
 /// Parse `train,val,test` proportions such as `0.8,0.1,0.1` (or `8,1,1`).
@@ -325,7 +328,9 @@ pub fn write_dataset(bvh_dir: &Path, out: &Path, options: &DatasetOptions) -> Re
         }));
         all_features.push(imported.features);
     }
-    MeanStd::compute(&layout, &all_features)?.save(out)?;
+    let mut stats = MeanStd::compute(&layout, &all_features)?;
+    let constant_dims = stats.unit_std_for_constant_dims();
+    stats.save(out)?;
 
     let splits = split_ids(&ids, options.split, options.seed);
     for (name, split) in ["train.txt", "val.txt", "test.txt"].iter().zip(&splits) {
@@ -339,6 +344,7 @@ pub fn write_dataset(bvh_dir: &Path, out: &Path, options: &DatasetOptions) -> Re
         maps,
         out_of_range,
         unused_captions,
+        constant_dims,
     };
     let json = serde_json::json!({
         "generator": "m2dm data from-bvh",

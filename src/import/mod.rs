@@ -155,8 +155,10 @@ pub fn import(bvh: &Bvh, map: Option<&JointMap>) -> Result<Imported> {
         });
     }
     let mapped: Vec<_> = bvh.resample(FPS).iter().map(|pose| mapper.frame(pose)).collect();
+    check_positions(bvh, &mapped)?;
     let mapped = Joints::from_frames_f64(&mapped);
-    let features = features_from_joints(&mapped, &Skeleton::t2m())?;
+    let features = features_from_joints(&mapped, &Skeleton::t2m())
+        .map_err(|e| Error::Invalid { what: bvh.path.display().to_string(), problem: format!("{e}") })?;
     let joints = recover_from_ric(&features, &MotionLayout::HUMANML3D)?;
     let names = Skeleton::t2m().names;
     Ok(Imported {
@@ -168,6 +170,31 @@ pub fn import(bvh: &Bvh, map: Option<&JointMap>) -> Result<Imported> {
         features,
         joints,
     })
+}
+
+/// Largest joint coordinate, in metres, an imported clip may reach (a clip spans metres, not kilometres).
+pub const MAX_COORDINATE_M: f64 = 1e5;
+
+/// The mapped joints (metres) must be finite and within [`MAX_COORDINATE_M`]: values near `f32::MAX` in a file
+/// would otherwise turn into infinities and NaN in the features.
+fn check_positions(bvh: &Bvh, frames: &[Vec<m2dm_core::quat::Vec3>]) -> Result<()> {
+    let names = Skeleton::t2m().names;
+    for (k, frame) in frames.iter().enumerate() {
+        if let Some((j, p)) =
+            frame.iter().enumerate().find(|(_, p)| p.iter().any(|v| v.is_nan() || v.abs() > MAX_COORDINATE_M))
+        {
+            return Err(Error::Invalid {
+                what: bvh.path.display().to_string(),
+                problem: format!(
+                    "at {:.2} s (frame {k} at 20 fps) joint {} is at {p:?} m, beyond {MAX_COORDINATE_M:e} m: the file's \
+                     values are too large (wrong units?)",
+                    k as f64 / FPS,
+                    names[j]
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Read and import a BVH file (see [`import`]).

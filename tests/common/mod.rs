@@ -1,9 +1,11 @@
 //! Helpers shared by the integration tests in `tests/`.
 //!
 //! - [`cli`]: run the `m2dm` binary, read its output, find fixtures.
+//! - [`micro`]: micro VQ-VAE and diffusion configs and runs for the CLI tests.
 //! - [`equivalence`]: run one module with the same weights on ndarray and on wgpu and compare.
 
 #![allow(dead_code, unused_imports, unused_macros)]
 
 pub mod cli;
 pub mod equivalence;
+pub mod micro;

@@ -178,6 +178,17 @@ pub enum NpyProblem {
         /// Bytes beyond the data.
         extra: u64,
     },
+    /// The header's shape holds more values than any file can (its byte count overflows).
+    #[error(
+        "the header's shape ({} dimensions: {:?}{}) is impossibly large; the header is corrupt",
+        shape.len(),
+        &shape[..shape.len().min(4)],
+        if shape.len() > 4 { " ..." } else { "" }
+    )]
+    ShapeTooLarge {
+        /// The shape in the header.
+        shape: Vec<usize>,
+    },
     /// The shape is not the one required.
     #[error("shape {found:?} does not match the expected {expected}")]
     Shape {
@@ -185,6 +196,14 @@ pub enum NpyProblem {
         found: Vec<usize>,
         /// The expected shape, in words.
         expected: String,
+    },
+    /// A value to be written is NaN or infinite; nothing was written.
+    #[error("not written: value {value} at index {index:?} is not finite")]
+    NotWritten {
+        /// Multi-index of the first bad value.
+        index: Vec<usize>,
+        /// The value.
+        value: f32,
     },
     /// A value is NaN or infinite.
     #[error("value {value} at index {index:?} is not finite")]

@@ -81,8 +81,11 @@ pub fn features_from_joints_with(joints: &Joints, skeleton: &Skeleton, feet_thre
         Error::invalid(format!("{} skeleton", skeleton.kind), "no target bone lengths to retarget to")
     })?;
 
+    let frames = joints.to_frames_f64();
+    check_not_degenerate(skeleton, &frames[0])?;
+
     // 1. Retarget.
-    let mut pos = uniform_skeleton(skeleton, &joints.to_frames_f64(), &target);
+    let mut pos = uniform_skeleton(skeleton, &frames, &target);
     // 2. Floor.
     let floor = pos.iter().flatten().fold(f64::INFINITY, |m, p| m.min(p[1]));
     pos.iter_mut().flatten().for_each(|p| p[1] -= floor);
@@ -138,7 +141,56 @@ pub fn features_from_joints_with(joints: &Joints, skeleton: &Skeleton, feet_thre
         row[fc..fc + 2].copy_from_slice(&feet_l[t]);
         row[fc + 2..fc + 4].copy_from_slice(&feet_r[t]);
     }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(
+            "joints",
+            format!(
+                "the features of frame {} are not finite (dim {}): the joints of frames {}..={} are degenerate or too \
+                 large",
+                i / dim,
+                i % dim,
+                i / dim,
+                i / dim + 1
+            ),
+        ));
+    }
     Features::new(dim, data)
+}
+
+/// Frame 0 must define a body: legs of some length (the retargeting scale is their ratio) and a facing
+/// direction (hips or shoulders apart).
+fn check_not_degenerate(skeleton: &Skeleton, frame0: &[Vec3]) -> Result<()> {
+    let src = skeleton.offsets_from_frame(frame0);
+    let leg: f64 = skeleton.leg_joints.iter().map(|&j| src[j].iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
+    let [r_hip, l_hip, sdr_r, sdr_l] = skeleton.face_joints;
+    let across = quat::add(quat::sub(frame0[r_hip], frame0[l_hip]), quat::sub(frame0[sdr_r], frame0[sdr_l]));
+    let name = |j: usize| skeleton.names[j];
+    if leg.is_nan() || leg <= 1e-9 {
+        let [a, b] = skeleton.leg_joints;
+        return Err(Error::invalid(
+            "joints",
+            format!(
+                "frame 0: the leg bones ending at `{}` and `{}` have zero length, so the skeleton cannot be scaled \
+                 (are all joints at one point?)",
+                name(a),
+                name(b)
+            ),
+        ));
+    }
+    let apart = quat::norm([across[0], 0.0, across[2]]);
+    if apart.is_nan() || apart <= 1e-9 {
+        return Err(Error::invalid(
+            "joints",
+            format!(
+                "frame 0: `{}`/`{}` and `{}`/`{}` are not apart across the body, so it has no facing direction",
+                name(r_hip),
+                name(l_hip),
+                name(sdr_r),
+                name(sdr_l)
+            ),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -159,6 +211,26 @@ mod tests {
         nan[30][1] = f32::NAN;
         let e = features_from_joints(&Joints::new(22, nan).unwrap(), &t2m).unwrap_err();
         assert!(e.to_string().contains("frame 1, joint 8"), "{e}");
+    }
+
+    #[test]
+    fn degenerate_or_huge_joints_are_an_error_not_nan() {
+        let t2m = Skeleton::t2m();
+        let zeros = Joints::new(22, vec![[0.0; 3]; 22 * 5]).unwrap();
+        let e = features_from_joints(&zeros, &t2m).unwrap_err().to_string();
+        assert!(e.contains("frame 0") && e.contains("zero length"), "{e}");
+        // A body standing straight up with every joint on one vertical line: no facing direction.
+        let line: Vec<[f32; 3]> = (0..22 * 3).map(|i| [0.0, (i % 22) as f32 * 0.1, 0.0]).collect();
+        let e = features_from_joints(&Joints::new(22, line).unwrap(), &t2m).unwrap_err().to_string();
+        assert!(e.contains("frame 0") && (e.contains("facing") || e.contains("zero length")), "{e}");
+        // Finite but astronomically large positions overflow f32 in the features.
+        let offsets = t2m.target_offsets().unwrap();
+        let rest = forward_kinematics(&t2m, &[vec![quat::IDENTITY; 22]], &[[0.0, 1.0, 0.0]], &offsets).remove(0);
+        let mut frames = vec![rest.clone(), rest.clone(), rest];
+        frames[1].iter_mut().for_each(|p| p[0] -= 3e38);
+        frames[2].iter_mut().for_each(|p| p[0] += 3e38);
+        let e = features_from_joints(&Joints::from_frames_f64(&frames), &t2m).unwrap_err().to_string();
+        assert!(e.contains("not finite") && e.contains("frame 1"), "{e}");
     }
 
     #[test]

@@ -67,6 +67,17 @@ pub fn recover_from_ric(features: &Features, layout: &MotionLayout) -> Result<Jo
             positions.push([(p[0] + r[0]) as f32, p[1] as f32, (p[2] + r[2]) as f32]);
         }
     }
+    if let Some(i) = positions.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+        let (t, j) = (i / layout.joints, i % layout.joints);
+        return Err(Error::invalid(
+            "features",
+            format!(
+                "joint {j} of frame {t} comes out at {:?}: the features are too large to be a motion (values of the \
+                 root velocity or ric positions near f32's limit)",
+                positions[i]
+            ),
+        ));
+    }
     Joints::new(layout.joints, positions)
 }
 

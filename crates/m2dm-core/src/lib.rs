@@ -11,7 +11,9 @@
 //! - [`npy`]: `.npy` I/O with errors that name the file, atomic writes.
 //! - [`dataset`]: the HumanML3D/KIT directory layout: loading, batching, validation.
 //! - [`synth`]: the synthetic dataset, the embedded default of the whole project.
-//! - [`run`]: training run directories, checkpoints, the JSONL log, warm-up, progress.
+//! - [`run`]: training run directories (manifest, lock, resume checks), checkpoints, the JSONL log, warm-up,
+//!   progress.
+//! - [`fingerprint`]: content fingerprints of the files a run depends on.
 //! - [`tokens`]: the token files that `m2dm tokenize` writes and the later stages read.
 //! - [`text`]: the text-encoder trait and the built-in word encoder with its vocabulary.
 //! - [`timing`]: summaries of repeated timings for the benchmarks.
@@ -22,6 +24,7 @@ pub mod array;
 pub mod dataset;
 pub mod error;
 pub mod features;
+pub mod fingerprint;
 pub mod kinematics;
 pub mod kinematics_tensor;
 pub mod layout;

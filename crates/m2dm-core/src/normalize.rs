@@ -14,6 +14,22 @@ use crate::npy;
 /// Smallest standard deviation used when dividing; a constant dimension is not blown up.
 pub const STD_FLOOR: f32 = 1e-8;
 
+/// The smallest standard deviation a `Std.npy` may hold. Below it, normalising multiplies each deviation by more
+/// than 10⁴, and training drowns in the dimension (HumanML3D's smallest is 0.0128). [`MeanStd::load`] and
+/// `data check` refuse such a file.
+pub const MIN_STD: f32 = 1e-4;
+
+/// The first dimension of `std` that is negative or below [`MIN_STD`], with why, for messages.
+pub fn bad_std(std: &[f32]) -> Option<String> {
+    let i = std.iter().position(|s| *s < MIN_STD)?;
+    let what = if std[i] < 0.0 { "negative" } else { "zero or near zero" };
+    Some(format!(
+        "standard deviation {} at dim {i} is {what} (at least {MIN_STD:e} is needed: a dimension that does not vary \
+         cannot be normalised; recompute Std.npy, or set such entries to 1)",
+        std[i]
+    ))
+}
+
 /// Normalisation statistics for one layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MeanStd {
@@ -68,16 +84,22 @@ impl MeanStd {
         Ok(MeanStd { mean: mean.into_iter().map(|m| m as f32).collect(), std })
     }
 
+    /// Give every dimension whose standard deviation is below [`MIN_STD`] (it does not vary in the data, such as
+    /// a foot contact that never changes) a standard deviation of 1, so that normalising only shifts it; returns
+    /// those dimensions. HumanML3D's own statistics never need this; a small imported dataset may.
+    pub fn unit_std_for_constant_dims(&mut self) -> Vec<usize> {
+        let dims: Vec<usize> = (0..self.std.len()).filter(|&d| self.std[d].is_nan() || self.std[d] < MIN_STD).collect();
+        dims.iter().for_each(|&d| self.std[d] = 1.0);
+        dims
+    }
+
     /// Read `Mean.npy` and `Std.npy` from a dataset directory.
     pub fn load(dir: &Path, layout: &MotionLayout) -> Result<MeanStd> {
         let mean = npy::read_vector(&dir.join("Mean.npy"), layout.dim())?;
         let std_path = dir.join("Std.npy");
         let std = npy::read_vector(&std_path, layout.dim())?;
-        if let Some(i) = std.iter().position(|s| *s < 0.0) {
-            return Err(Error::invalid(
-                std_path.display().to_string(),
-                format!("negative standard deviation at dim {i}"),
-            ));
+        if let Some(problem) = bad_std(&std) {
+            return Err(Error::invalid(std_path.display().to_string(), problem));
         }
         Ok(MeanStd { mean, std })
     }

@@ -18,14 +18,51 @@ fn npy_err(path: &Path, problem: NpyProblem) -> Error {
     Error::Npy { path: path.to_path_buf(), problem }
 }
 
+/// The shape in a `.npy` header's dictionary, when it can be read as a tuple of integers (anything else is
+/// left to npyz to report). npyz multiplies the dimensions without checking for overflow, so a hostile shape must
+/// be caught before it reads the header.
+fn header_shape(bytes: &[u8]) -> Option<Vec<u64>> {
+    let (len, start): (usize, usize) = match bytes.get(6)? {
+        1 => (usize::from(u16::from_le_bytes([*bytes.get(8)?, *bytes.get(9)?])), 10),
+        2 | 3 => {
+            let b = bytes.get(8..12)?;
+            (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize, 12)
+        }
+        _ => return None,
+    };
+    let dict = std::str::from_utf8(bytes.get(start..start.checked_add(len)?)?).ok()?;
+    let after = &dict[dict.find("'shape'")? + "'shape'".len()..];
+    let open = after.find('(')?;
+    let close = open + after[open..].find(')')?;
+    after[open + 1..close].split(',').map(str::trim).filter(|t| !t.is_empty()).map(|t| t.parse().ok()).collect()
+}
+
 /// Parse `.npy` bytes; `path` is used only in errors.
 pub fn parse_f32(path: &Path, bytes: &[u8]) -> Result<F32Array> {
+    if let Some(shape) = header_shape(bytes)
+        && shape.iter().try_fold(4u64, |n, &d| n.checked_mul(d)).is_none_or(|b| b > isize::MAX as u64)
+    {
+        let shape = shape.iter().map(|&d| d as usize).collect();
+        return Err(npy_err(path, NpyProblem::ShapeTooLarge { shape }));
+    }
     let mut cursor = Cursor::new(bytes);
-    let header =
-        npyz::NpyHeader::from_reader(&mut cursor).map_err(|e| npy_err(path, NpyProblem::Header(e.to_string())))?;
+    let header = npyz::NpyHeader::from_reader(&mut cursor).map_err(|e| {
+        // npyz quotes the whole header in some messages; one line of it is enough to say what is wrong.
+        let message = e.to_string();
+        let first = message.lines().next().unwrap_or_default();
+        let mut short: String = first.chars().take(200).collect();
+        if short.len() < message.len() {
+            short.push_str(" ...");
+        }
+        npy_err(path, NpyProblem::Header(short))
+    })?;
     let data_start = cursor.position();
     let file = npyz::NpyFile::with_header(header, &bytes[data_start as usize..]);
     let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
+    let values = shape.iter().try_fold(1u64, |n, &d| n.checked_mul(d as u64));
+    let Some(expected) = values.and_then(|n| n.checked_mul(4)).filter(|&b| b <= isize::MAX as u64) else {
+        return Err(npy_err(path, NpyProblem::ShapeTooLarge { shape }));
+    };
     match file.dtype() {
         npyz::DType::Plain(ts) if ts.to_string() == "<f4" => {}
         npyz::DType::Plain(ts) => return Err(npy_err(path, NpyProblem::Dtype { found: ts.to_string() })),
@@ -34,7 +71,6 @@ pub fn parse_f32(path: &Path, bytes: &[u8]) -> Result<F32Array> {
     if file.order() == npyz::Order::Fortran && shape.iter().filter(|&&d| d > 1).count() > 1 {
         return Err(npy_err(path, NpyProblem::FortranOrder));
     }
-    let expected = shape.iter().product::<usize>() as u64 * 4;
     let found = bytes.len() as u64 - data_start;
     if found < expected {
         return Err(npy_err(path, NpyProblem::Truncated { shape, expected, found }));
@@ -107,12 +143,20 @@ pub fn to_bytes(shape: &[usize], data: &[f32]) -> Result<Vec<u8>> {
 }
 
 /// Write a float32 `.npy` file atomically (temporary file, then rename).
+///
+/// A NaN or infinite value is refused, naming its index: no command writes an array that its own readers
+/// would reject.
 pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        let index = F32Array { shape: shape.to_vec(), data: Vec::new() }.unravel(i);
+        return Err(npy_err(path, NpyProblem::NotWritten { index, value: data[i] }));
+    }
     let bytes = to_bytes(shape, data)?;
     write_atomic(path, &bytes)
 }
 
-/// Write `bytes` to `path` atomically: a temporary sibling file, synced, then renamed over `path`.
+/// Write `bytes` to `path` atomically: a temporary sibling file (`.NAME.tmpPID`), synced, then renamed over
+/// `path`. When any step fails, the temporary file is removed and `path` is left as it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let err = |source| Error::Write { path: path.to_path_buf(), source };
     let file_name = path.file_name().ok_or_else(|| Error::invalid(path.display().to_string(), "not a file path"))?;
@@ -120,11 +164,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     tmp_name.push(file_name);
     tmp_name.push(format!(".tmp{}", std::process::id()));
     let tmp: PathBuf = path.with_file_name(tmp_name);
-    let mut f = fs::File::create(&tmp).map_err(err)?;
-    f.write_all(bytes).map_err(err)?;
-    f.sync_all().map_err(err)?;
-    drop(f);
-    fs::rename(&tmp, path).map_err(|e| {
+    let written = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        fs::rename(&tmp, path)
+    })();
+    written.map_err(|e| {
         let _ = fs::remove_file(&tmp);
         err(e)
     })
@@ -207,7 +254,7 @@ mod tests {
 
         let mut data = vec![0.0; 12];
         data[6] = f32::NAN;
-        write_f32(&path, &[3, 4], &data).unwrap();
+        fs::write(&path, to_bytes(&[3, 4], &data).unwrap()).unwrap();
         let e = read_features(&path, 4).unwrap_err();
         assert!(
             matches!(&e, Error::Npy { problem: NpyProblem::NonFinite { index, .. }, .. } if index == &vec![1, 2]),
@@ -217,6 +264,40 @@ mod tests {
         let e = read_f32(&dir.join("missing.npy")).unwrap_err();
         assert!(matches!(e, Error::Read { .. }));
         assert!(e.to_string().contains("missing.npy"));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn impossible_shapes_and_unparsable_headers_get_one_short_line() {
+        let mut huge = header("<f4", false, "(4611686018427387904, 4611686018427387904)");
+        huge.extend([0u8; 8]);
+        let e = parse_f32(p(), &huge).unwrap_err();
+        assert!(matches!(e, Error::Npy { problem: NpyProblem::ShapeTooLarge { .. }, .. }), "{e}");
+        assert!(e.to_string().contains("impossibly large"), "{e}");
+
+        let mut garbage = b"\x93NUMPY\x01\x00".to_vec();
+        let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({}), }}", "7, ".repeat(1500));
+        garbage.extend((dict.len() as u16).to_le_bytes());
+        garbage.extend(dict.bytes());
+        let e = parse_f32(p(), &garbage).unwrap_err().to_string();
+        assert!(e.len() < 400, "{} bytes: {e}", e.len());
+    }
+
+    #[test]
+    fn non_finite_values_are_never_written_and_failed_writes_leave_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("m2dm-npy-w-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.npy");
+        let e = write_f32(&path, &[2, 2], &[0.0, 1.0, f32::INFINITY, 0.0]).unwrap_err();
+        assert!(matches!(&e, Error::Npy { problem: NpyProblem::NotWritten { index, .. }, .. } if index == &vec![1, 0]));
+        assert!(!path.exists());
+        // The rename fails (a directory is in the way): neither the target nor a temporary is left.
+        fs::create_dir_all(path.join("x")).unwrap();
+        assert!(write_f32(&path, &[1], &[1.0]).is_err());
+        let names: Vec<String> =
+            fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        assert_eq!(names, vec!["f.npy".to_owned()]);
         fs::remove_dir_all(&dir).unwrap();
     }
 }

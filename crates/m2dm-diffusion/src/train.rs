@@ -229,7 +229,17 @@ impl DiffusionTrainConfig {
                 scores.len(),
                 regular - 1
             ))),
-            Some(scores) => PerCodeSchedule::from_priorities(&self.schedule, scores, self.warp_lambda),
+            Some(scores) => {
+                if let Some((i, s)) = scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
+                    return Err(Error::Model(format!(
+                        "priority score {i} is {s}; scores must be finite and non-negative"
+                    )));
+                }
+                if scores.iter().all(|s| *s == 0.0) {
+                    return Err(Error::Model("every priority score is 0, which orders no code before another".into()));
+                }
+                PerCodeSchedule::from_priorities(&self.schedule, scores, self.warp_lambda)
+            }
             None => PerCodeSchedule::from_priorities(&self.schedule, &vec![1.0; regular], self.warp_lambda),
         }
     }
@@ -448,6 +458,8 @@ pub fn train<B: AutodiffBackend>(
     let val_schedule = val_data.map(|_| LogSchedule::<B::InnerBackend>::new(&per_code, device));
     if let Some(scores) = priorities {
         save_json(&run.path().join(PRIORITIES_FILE), &scores)?;
+        // Loading checks the file against this, so a run never falls back to the uniform schedule unnoticed.
+        run.record_files(&[PRIORITIES_FILE])?;
     }
     let data = Data { train: train_data, val: val_data, schedule, val_schedule };
     B::seed(device, config.seed);
@@ -599,7 +611,7 @@ where
     progress.finish();
     if step >= config.steps {
         let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
-        write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+        run.write_file(MODEL_FILE, &bytes)?;
     }
     Ok(TrainSummary {
         steps: step,
@@ -660,9 +672,20 @@ impl<B: Backend> TrainedDiffusion<B> {
 /// whose width is not the denoiser's.
 pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDiffusion<B>, Error> {
     let run = RunDir::open(path)?;
+    run.verify_files(MODEL_FILE)?;
     let config: DiffusionTrainConfig = run.config()?;
     config.validate()?;
+    run.expect_kind("diffusion", "a diffusion run (from `m2dm train diffusion`)")?;
     let priorities_path = path.join(PRIORITIES_FILE);
+    // The manifest says whether the run was trained with priorities: a missing or replaced file is an error,
+    // not a silent switch of schedule.
+    run.verify_files(PRIORITIES_FILE)?;
+    if run.manifest().is_some() && !run.records(PRIORITIES_FILE) && priorities_path.exists() {
+        return Err(Error::Core(m2dm_core::Error::invalid(
+            priorities_path.display().to_string(),
+            "is not part of this run: it was trained with the uniform schedule; remove the file",
+        )));
+    }
     let priorities: Option<Vec<f32>> =
         if priorities_path.is_file() { Some(read_json(&priorities_path)?) } else { None };
     let schedule = config.per_code_schedule(priorities.as_deref())?;

@@ -52,6 +52,9 @@ pub enum Error {
         /// The score.
         value: f32,
     },
+    /// Every code's priority score is 0, so the scores order nothing (and cannot be normalised).
+    #[error("every code's priority score is 0")]
+    AllZero,
     /// A measure that is not a function of code frequencies was asked of the static assessment.
     #[error("{measure:?} is not a static measure (use self_information or entropy_term)")]
     NotStatic {

@@ -1,5 +1,7 @@
 //! The table of priority scores, one per code and one for `[PAD]` (M2DM §3.3).
 
+use std::path::Path;
+
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Measure, Method};
@@ -67,16 +69,18 @@ impl Priorities {
         self
     }
 
-    /// Checks a table read from elsewhere (a `PRIORITY.json`): `K + 1` scores, all finite and non-negative.
+    /// Checks a table read from elsewhere (a `PRIORITY.json`): `K + 1` scores, all finite and non-negative and not
+    /// all zero ([`validate_scores`]), and `K` counts if any.
     ///
     /// # Errors
     ///
-    /// [`Error::EmptyCodebook`], [`Error::ScoreCount`] or [`Error::NonFiniteScore`] naming the first bad entry.
+    /// [`Error::EmptyCodebook`], [`Error::ScoreCount`], [`Error::CountLength`], [`Error::NonFiniteScore`] naming
+    /// the first bad entry, or [`Error::AllZero`].
     pub fn validate(&self) -> Result<(), Error> {
         if self.codebook_size == 0 {
             return Err(Error::EmptyCodebook);
         }
-        let expected = self.codebook_size + 1;
+        let expected = self.codebook_size.saturating_add(1);
         if self.scores.len() != expected {
             return Err(Error::ScoreCount { expected, found: self.scores.len() });
         }
@@ -85,11 +89,46 @@ impl Priorities {
         {
             return Err(Error::CountLength { expected: self.codebook_size, found: counts.len() });
         }
-        match self.scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
-            Some((index, &value)) => Err(Error::NonFiniteScore { index, value }),
-            None => Ok(()),
-        }
+        validate_scores(&self.scores, self.codebook_size)
     }
+
+    /// Read and check a PRIORITY.json ([`Priorities::validate`]); errors name the file.
+    pub fn load(path: &Path) -> Result<Priorities, Error> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| Error::Core(m2dm_core::Error::Read { path: path.to_path_buf(), source }))?;
+        let priorities: Priorities = serde_json::from_str(&text).map_err(|e| {
+            Error::Core(m2dm_core::Error::Parse {
+                path: path.to_path_buf(),
+                line: e.line(),
+                problem: format!("not a priority file: {e}"),
+            })
+        })?;
+        priorities
+            .validate()
+            .map_err(|e| Error::Core(m2dm_core::Error::invalid(path.display().to_string(), e.to_string())))?;
+        Ok(priorities)
+    }
+}
+
+/// Checks a score table for a codebook of `codebook_size` codes: `K + 1` scores, all finite and non-negative, not
+/// all zero over the codes. This is all a schedule needs of a priority file, so files that hold only `scores` and
+/// `codebook_size` are checked with it too.
+pub fn validate_scores(scores: &[f32], codebook_size: usize) -> Result<(), Error> {
+    if codebook_size == 0 {
+        return Err(Error::EmptyCodebook);
+    }
+    // A hostile `codebook_size` (usize::MAX) must not overflow: no table that large exists anyway.
+    let expected = codebook_size.saturating_add(1);
+    if scores.len() != expected {
+        return Err(Error::ScoreCount { expected, found: scores.len() });
+    }
+    if let Some((index, &value)) = scores.iter().enumerate().find(|(_, s)| !s.is_finite() || **s < 0.0) {
+        return Err(Error::NonFiniteScore { index, value });
+    }
+    if scores[..codebook_size].iter().all(|s| *s == 0.0) {
+        return Err(Error::AllZero);
+    }
+    Ok(())
 }
 
 #[cfg(test)]

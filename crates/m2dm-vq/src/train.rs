@@ -501,7 +501,7 @@ pub fn train<B: AutodiffBackend>(
     };
     if step >= config.steps {
         let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
-        m2dm_core::npy::write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+        run.write_file(MODEL_FILE, &bytes)?;
     }
     Ok(TrainSummary { steps: step, new_steps: step - first, validation, seconds: started.elapsed().as_secs_f64() })
 }
@@ -521,6 +521,8 @@ pub struct TrainedVq<B: Backend> {
 /// finished.
 pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedVq<B>, Error> {
     let run = RunDir::open(path)?;
+    run.expect_kind("vq", "a VQ-VAE run (from `m2dm train vq`)")?;
+    run.verify_files(MODEL_FILE)?;
     let config: VqTrainConfig = run.config()?;
     config.validate()?;
     let stats = MeanStd::load(path, &config.dataset.layout())?;

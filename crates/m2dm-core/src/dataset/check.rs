@@ -37,11 +37,13 @@ pub enum ProblemKind {
     MissingMotion,
     /// A split file lists no ids.
     EmptySplit,
+    /// A split lists an id that is not a plain file name (empty after trimming, `..`, or with a `/`).
+    BadId,
     /// A split lists an id twice.
     DuplicateId,
     /// An id is listed in more than one split.
     SplitOverlap,
-    /// The normalisation statistics are unusable (a negative standard deviation).
+    /// The normalisation statistics are unusable (a negative, zero or near-zero standard deviation).
     BadStats,
     /// The joint positions and the features of a clip have different frame counts.
     FrameMismatch,
@@ -61,6 +63,7 @@ impl ProblemKind {
             ProblemKind::BadCaption => "bad-caption",
             ProblemKind::MissingMotion => "missing-motion",
             ProblemKind::EmptySplit => "empty-split",
+            ProblemKind::BadId => "bad-id",
             ProblemKind::DuplicateId => "duplicate-id",
             ProblemKind::SplitOverlap => "split-overlap",
             ProblemKind::BadStats => "bad-stats",
@@ -252,12 +255,22 @@ pub(crate) fn read_split(path: &Path) -> Result<Vec<(usize, String)>> {
         .collect())
 }
 
+/// The message of a [`ProblemKind::BadId`].
+pub(crate) fn bad_id_message(id: &str) -> String {
+    format!(
+        "id `{id}` is not a clip name: ids name files in {FEATURES_DIR}/ and {TEXTS_DIR}/, so they cannot hold `/` or \
+         be `..`"
+    )
+}
+
 /// What reading one clip's feature and caption files gave.
 pub(crate) struct ClipFiles {
     /// The features, if they read cleanly.
     pub features: Option<Features>,
     /// The well-formed captions.
     pub captions: Vec<Caption>,
+    /// The caption file's text, when it was read.
+    pub caption_text: Option<String>,
     /// Everything wrong with the clip's files; the clip is unusable when this is not empty.
     pub problems: Vec<Problem>,
 }
@@ -278,6 +291,7 @@ pub(crate) fn read_clip(dir: &Path, layout: &MotionLayout, id: &str, with_texts:
         }
     };
     let mut captions = Vec::new();
+    let mut caption_text = None;
     // A clip without features is only that; its captions are not worth reporting on.
     let no_motion = matches!(problems.first(), Some(p) if p.kind == ProblemKind::MissingFile);
     if with_texts && !no_motion {
@@ -290,11 +304,45 @@ pub(crate) fn read_clip(dir: &Path, layout: &MotionLayout, id: &str, with_texts:
                 }
                 problems.extend(bad.iter().map(|e| Problem::from_error(e, &path)));
                 captions = good;
+                caption_text = Some(contents);
             }
             Err(source) => problems.push(Problem::from_error(&Error::Read { path: path.clone(), source }, &path)),
         }
     }
-    ClipFiles { features, captions, problems }
+    ClipFiles { features, captions, caption_text, problems }
+}
+
+/// Problems of the caption spans of a clip of `frames` frames that the loader tolerates as HumanML3D's does, but
+/// that are almost certainly mistakes: a span with `nan` on one side only (read as 0), and a span that reaches past
+/// the clip's last frame (the loader cuts it).
+fn span_problems(path: &Path, text: &str, captions: &[Caption], layout: &MotionLayout, frames: usize) -> Vec<Problem> {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut problems = Vec::new();
+    for c in captions {
+        let Some(span) = c.span else { continue };
+        let raw = lines.get(c.line.wrapping_sub(1)).copied().unwrap_or_default();
+        let fields: Vec<&str> = raw.trim().split('#').collect();
+        let nan = |f: Option<&&str>| f.is_some_and(|f| f.trim().eq_ignore_ascii_case("nan"));
+        if let [.., start, end] = fields.as_slice()
+            && nan(Some(start)) != nan(Some(end))
+        {
+            let msg = format!("the span `{}#{}` has nan on one side only (read as 0)", start.trim(), end.trim());
+            problems.push(Problem::new(ProblemKind::BadCaption, path, msg).at_line(c.line));
+            continue;
+        }
+        let fps = f64::from(layout.fps);
+        let (start, end) = ((span.start * fps).floor(), (span.end * fps).floor());
+        if start >= frames as f64 || end > frames as f64 {
+            let msg = format!(
+                "the span {}..{} s (frames {start}..{end}) reaches past the clip's end ({frames} frames, {:.2} s)",
+                span.start,
+                span.end,
+                frames as f64 / fps
+            );
+            problems.push(Problem::new(ProblemKind::BadCaption, path, msg).at_line(c.line));
+        }
+    }
+    problems
 }
 
 /// `f` over `items` on all cores, results in order. Falls back to one thread for small inputs.
@@ -369,9 +417,8 @@ fn check_stats(dir: &Path, layout: &MotionLayout, problems: &mut Vec<Problem>) {
         match npy::read_vector(&path, layout.dim()) {
             Ok(v) => {
                 if name == "Std.npy"
-                    && let Some(i) = v.iter().position(|s| *s < 0.0)
+                    && let Some(msg) = crate::normalize::bad_std(&v)
                 {
-                    let msg = format!("negative standard deviation {} at dim {i}", v[i]);
                     problems.push(Problem::new(ProblemKind::BadStats, &path, msg));
                 }
             }
@@ -420,6 +467,10 @@ pub fn check_dir(dir: &Path, kind: DatasetKind) -> Result<CheckReport> {
         }
         let mut seen: HashMap<&str, usize> = HashMap::new();
         for (line, id) in &ids {
+            if !super::is_valid_id(id) {
+                problems.push(Problem::new(ProblemKind::BadId, &path, bad_id_message(id)).at_line(*line));
+                continue;
+            }
             if let Some(first) = seen.insert(id, *line) {
                 let msg = format!("id `{id}` is listed again (first on line {first})");
                 problems.push(Problem::new(ProblemKind::DuplicateId, &path, msg).at_line(*line));
@@ -448,6 +499,10 @@ pub fn check_dir(dir: &Path, kind: DatasetKind) -> Result<CheckReport> {
     let joints_present = dir.join(JOINTS_DIR).is_dir();
     let results = par_map(&ids, |id| {
         let mut clip = read_clip(dir, &layout, id, texts_present);
+        if let (Some(features), Some(text)) = (&clip.features, &clip.caption_text) {
+            let spans = span_problems(&texts_path(dir, id), text, &clip.captions, &layout, features.frames());
+            clip.problems.extend(spans);
+        }
         if joints_present && let Some(features) = &clip.features {
             let path = joints_path(dir, id);
             match npy::read_joints(&path, layout.joints) {
@@ -542,6 +597,36 @@ mod tests {
         assert_eq!(r.problems_in(&Split::Val.path(d)).count(), 1);
         assert!(check_dir(&d.join("nope"), DatasetKind::HumanMl3d).is_err());
         assert!(check_dir(&d.join("train.txt"), DatasetKind::HumanMl3d).is_err());
+    }
+
+    #[test]
+    fn zero_std_bad_ids_and_suspicious_spans_are_problems() {
+        let t = TestDir::new("check-suspicious", &[]);
+        let d = t.path();
+        let mut std = crate::npy::read_f32(&d.join("Std.npy")).unwrap().data;
+        std[7] = 0.0;
+        crate::npy::write_f32(&d.join("Std.npy"), &[std.len()], &std).unwrap();
+        let train = fs::read_to_string(Split::Train.path(d)).unwrap();
+        fs::write(Split::Train.path(d), format!("{train}../new_joint_vecs/000001\n")).unwrap();
+        // 000001 has 150 frames (7.5 s): a span to 9 s reaches past its end; `nan#3.0` is one-sided.
+        let text = texts_path(d, "000001");
+        let mut captions = fs::read_to_string(&text).unwrap();
+        captions.push_str(
+            "a person sits.#a/DET person/NOUN sit/VERB#5.0#9.0\na person waves.#a/DET person/NOUN wave/VERB#nan#3.0\n",
+        );
+        fs::write(&text, captions).unwrap();
+        let r = check_dir(d, DatasetKind::HumanMl3d).unwrap();
+        let stats = r.problems.iter().find(|p| p.kind == ProblemKind::BadStats).expect("zero std");
+        assert!(stats.message.contains("dim 7") && stats.message.contains("zero or near zero"), "{stats}");
+        let id = r.problems.iter().find(|p| p.kind == ProblemKind::BadId).expect("bad id");
+        assert_eq!(id.line, Some(train.lines().count() + 1));
+        assert!(id.message.contains("not a clip name"), "{id}");
+        let lines: Vec<Option<usize>> = r.problems_in(&text).map(|p| p.line).collect();
+        assert_eq!(lines, vec![Some(3), Some(4)], "{r:#}");
+        assert_eq!(r.problems.len(), 4, "{r:#}");
+        // The loaders refuse the zero std too.
+        let e = crate::normalize::MeanStd::load(d, &MotionLayout::HUMANML3D).unwrap_err().to_string();
+        assert!(e.contains("Std.npy") && e.contains("dim 7"), "{e}");
     }
 
     #[test]

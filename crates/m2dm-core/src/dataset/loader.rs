@@ -190,6 +190,14 @@ impl MotionDataset {
         let mut first_line: HashMap<&str, usize> = HashMap::new();
         let mut unique = Vec::with_capacity(ids.len());
         for (line, id) in &ids {
+            if !super::is_valid_id(id) {
+                let p = Problem {
+                    line: Some(*line),
+                    ..Problem::new(ProblemKind::BadId, &split_path, check::bad_id_message(id))
+                };
+                skipped.push(Skipped { id: id.clone(), problems: vec![p] });
+                continue;
+            }
             match first_line.insert(id, *line) {
                 Some(first) => {
                     let msg = format!("id `{id}` is listed again (first on line {first})");

@@ -38,6 +38,7 @@ mod check;
 mod loader;
 pub mod texts;
 
+use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -115,6 +116,27 @@ pub fn joints_path(dir: &Path, id: &str) -> PathBuf {
 /// The caption file of clip `id`.
 pub fn texts_path(dir: &Path, id: &str) -> PathBuf {
     dir.join(TEXTS_DIR).join(format!("{id}.txt"))
+}
+
+/// Fingerprints of what a training run takes from the dataset in `dir` besides its clips: `Mean.npy`, `Std.npy`
+/// and the split files, under the names `data/Mean.npy`, ..., `data/test.txt` (files that do not exist are left
+/// out). A run records them when it starts and refuses to resume on a dataset whose statistics or splits differ.
+pub fn fingerprints(dir: &Path) -> crate::Result<BTreeMap<String, String>> {
+    let mut out = BTreeMap::new();
+    let splits = Split::ALL.map(|s| format!("{}.txt", s.name()));
+    for name in ["Mean.npy", "Std.npy"].into_iter().chain(splits.iter().map(String::as_str)) {
+        let path = dir.join(name);
+        if path.is_file() {
+            out.insert(format!("data/{name}"), crate::fingerprint::of_file(&path)?);
+        }
+    }
+    Ok(out)
+}
+
+/// Whether a clip id from a split file is a plain file stem: not empty, no path separator, not `.` or `..`
+/// (so `DIR/new_joint_vecs/ID.npy` stays inside the dataset).
+pub fn is_valid_id(id: &str) -> bool {
+    !id.is_empty() && id != "." && id != ".." && !id.contains(['/', '\\', '\0'])
 }
 
 #[cfg(test)]

@@ -148,7 +148,8 @@ impl TestDir {
             if no == 3 && has(Corruption::WrongWidth) {
                 npy::write_f32(&path, &[clip.frames, 251], &features(no, clip.frames, 251)).unwrap();
             } else {
-                npy::write_f32(&path, &[clip.frames, dim], &data).unwrap();
+                // Written raw: `write_f32` refuses the NaN that the corruption puts in.
+                fs::write(&path, npy::to_bytes(&[clip.frames, dim], &data).unwrap()).unwrap();
             }
             if no == 1 && has(Corruption::TruncatedNpy) {
                 let bytes = fs::read(&path).unwrap();

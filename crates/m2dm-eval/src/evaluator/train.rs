@@ -436,7 +436,7 @@ pub fn train<B: AutodiffBackend>(
     };
     if step >= config.steps {
         let bytes = record_to_bytes::<B::InnerBackend, _>(nets.valid().into_record())?;
-        m2dm_core::npy::write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+        run.write_file(MODEL_FILE, &bytes)?;
     }
     Ok(TrainSummary { steps: step, new_steps: step - first, validation, seconds: started.elapsed().as_secs_f64() })
 }
@@ -447,6 +447,8 @@ pub fn train<B: AutodiffBackend>(
 /// When the directory is not an evaluator run or a file is missing or corrupt.
 pub fn load_trained<B: Backend>(dir: &Path, device: &B::Device) -> Result<Evaluator<B>, EvaluatorError> {
     let run = RunDir::open(dir)?;
+    run.expect_kind("evaluator", "an evaluator run (from `m2dm train evaluator`)")?;
+    run.verify_files(MODEL_FILE)?;
     let config: EvaluatorTrainConfig = run.config()?;
     config.validate()?;
     let stats = MeanStd::load(dir, &config.dataset.layout())?;

@@ -93,13 +93,19 @@ fn trace_sqrt_psd(matrix: &Mat<f64>, what: &'static str) -> Result<f64, Error> {
 /// rank-deficient ones, where both are limited by `√ε`-sized errors of the zero eigenvalues; on 4384 random
 /// 512-dimensional embeddings per set (HumanML3D's test-set size and Guo's width) to 1e-13.
 ///
-/// The value is not clamped: for two identical sets it is zero up to rounding, of either sign.
+/// The distance is never negative: rounding can take the value for two identical sets a little below zero (about
+/// −1e-14), and it is clamped at 0.
 ///
 /// # Errors
 ///
 /// [`Error::WidthMismatch`] if the dimensions differ, [`Error::NoConvergence`] if an eigendecomposition fails
 /// (it does not on finite input in practice).
 pub fn frechet_distance(first: &GaussianStats, second: &GaussianStats) -> Result<f64, Error> {
+    Ok(unclamped(first, second)?.max(0.0))
+}
+
+/// [`frechet_distance`] before the clamp at 0.
+fn unclamped(first: &GaussianStats, second: &GaussianStats) -> Result<f64, Error> {
     let dim = first.dim();
     if second.dim() != dim {
         return Err(Error::WidthMismatch { left: dim, right: second.dim() });
@@ -220,6 +226,21 @@ mod tests {
         let value = fid(&a, &b).expect("valid");
         assert!(value.is_finite() && value > 0.0, "{value}");
         assert!(fid(&a, &a).expect("valid").abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_distance_of_a_set_to_itself_is_never_negative() {
+        // Rounding alone leaves about ±1e-14 for identical sets; unclamped, some of these seeds come out negative.
+        let mut negative_before_clamp = 0;
+        for seed in 0..20 {
+            let a = random_rows(64, 8, seed);
+            let e = embeddings(&a, 8);
+            let stats = GaussianStats::from_embeddings(&e).expect("valid");
+            let value = frechet_distance(&stats, &stats).expect("valid");
+            assert!((0.0..1e-9).contains(&value), "seed {seed}: {value}");
+            negative_before_clamp += usize::from(unclamped(&stats, &stats).expect("valid") < 0.0);
+        }
+        assert!(negative_before_clamp > 0, "the test data no longer exercises the clamp");
     }
 
     #[test]

@@ -606,7 +606,7 @@ pub fn train<B: AutodiffBackend, E: ErrorModel + ?Sized>(
     };
     if step >= config.steps {
         let bytes = record_to_bytes::<B::InnerBackend, _>(policy.valid().into_record())?;
-        write_atomic(&run.path().join(MODEL_FILE), &bytes)?;
+        run.write_file(MODEL_FILE, &bytes)?;
         let json = serde_json::to_string_pretty(&evaluation)
             .map_err(|e| m2dm_core::Error::invalid(EVALUATION_FILE, e.to_string()))?;
         write_atomic(&run.path().join(EVALUATION_FILE), json.as_bytes())?;
@@ -630,6 +630,8 @@ pub struct TrainedAgent<B: Backend> {
 /// A missing or damaged run, config or model file, named.
 pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedAgent<B>, Error> {
     let run = RunDir::open(path)?;
+    run.expect_kind("priority-dynamic", "a masking-agent run (from `m2dm priority dynamic`)")?;
+    run.verify_files(MODEL_FILE)?;
     let config: DynamicConfig = run.config()?;
     config.validate()?;
     let final_model = path.join(MODEL_FILE);
