@@ -249,11 +249,11 @@ impl Bvh {
             let (i, l) =
                 rest.next().ok_or_else(|| err(lines.len(), format!("truncated: the file ends before `{key}`")))?;
             let t = l.trim();
-            let ok = t.len() >= key.len() && t[..key.len()].eq_ignore_ascii_case(key);
-            if !ok {
-                return Err(err(i + 1, format!("expected `{key} ...`, found `{t}`")));
+            // Bytes, not a `str` slice: the key's length need not fall on a character boundary of the line.
+            match t.get(..key.len()) {
+                Some(head) if head.eq_ignore_ascii_case(key) => Ok((t[key.len()..].trim().to_owned(), i + 1)),
+                _ => Err(err(i + 1, format!("expected `{key} ...`, found `{t}`"))),
             }
-            Ok((t[key.len()..].trim().to_owned(), i + 1))
         };
         let (frames_text, frames_line) = header(&mut rest, "Frames:")?;
         let frames: usize = frames_text
@@ -661,6 +661,9 @@ mod tests {
             (SMALL.replace("OFFSET 0 -10 0", "OFFSET 0 -1O 0"), 8, "not a finite number"),
             (SMALL.replace("Zrotation Yrotation", "Zrotation Yrotaton"), 9, "not a channel"),
             (SMALL.replace("Frames: 2", "Frames: 1"), 20, "more frame lines"),
+            // A multi-byte character across the key's length (found by tests/fuzz.rs): an error, not a panic.
+            (SMALL.replace("Frame Time: 0.5", "Frame Tim\u{fffd}: 0.5"), 18, "expected `Frame Time: ...`"),
+            (SMALL.replace("Frames: 2", "Frame\u{e9}: 2"), 17, "expected `Frames: ...`"),
         ];
         for (text, line, needle) in cases {
             let e = parse(&text).unwrap_err();
