@@ -5,7 +5,7 @@
 #
 #   scripts/fuzz.sh [SECONDS] [--only npy,captions,split,bvh,joint-map,priority-json,config-json] [--seed N]
 #
-# The harness is built in the test profile that scripts/test.sh builds (same features, so nothing is rebuilt):
+# The harness is built in the test profile that scripts/test.sh builds (so nothing is rebuilt):
 # dependencies optimised, m2dm's own code with debug assertions and overflow checks on, so an integer overflow
 # on hostile input is a failure rather than a wrapped value.
 #
@@ -16,8 +16,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seconds=${1:-600}
 shift || true
-cargo test --workspace --features wgpu --test fuzz --no-run
+cargo test --workspace --test fuzz --no-run
 (
     ulimit -v $((8 * 1024 * 1024))   # 8 GiB of address space for the fuzzing itself
-    cargo test --workspace --features wgpu --test fuzz -- --seconds "$seconds" "$@"
+    cargo test --workspace --test fuzz -- --seconds "$seconds" "$@"
 )

@@ -1,11 +1,30 @@
 #!/usr/bin/env bash
-# Run m2dm's test suite, with the cross-backend (ndarray vs wgpu) equivalence tests.
+# Run m2dm's tests.
 #
-# On Debian/Ubuntu it first installs what the tests need: Mesa's software Vulkan driver
-# (lavapipe), which gives wgpu an adapter on machines without a GPU. Extra arguments go to
-# `cargo test`.
+#   scripts/test.sh [CARGO TEST ARGS...]          every crate's tests and the CLI tests, on the ndarray backend
+#   scripts/test.sh --wgpu [CARGO TEST ARGS...]   ndarray vs wgpu (tests/equivalence.rs), and generation, training
+#                                                 and the basic commands of a binary built on the wgpu backend
+#   scripts/test.sh --full [CARGO TEST ARGS...]   both (what .ci/run runs)
+#
+# The first needs nothing but cargo. `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
+# (lavapipe), which gives wgpu an adapter on machines without a GPU. It is a second build of burn and the
+# workspace (the backend is chosen at compile time, DESIGN.md §9), which is why the first leaves it out. Extra
+# arguments go to every `cargo test`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+mode=fast
+case "${1:-}" in
+    --wgpu) mode=wgpu; shift ;;
+    --full) mode=full; shift ;;
+esac
+
+if [ "$mode" != wgpu ]; then
+    cargo test --workspace "$@"
+fi
+if [ "$mode" = fast ]; then
+    exit 0
+fi
 
 packages=(mesa-vulkan-drivers libvulkan1)
 missing=()
@@ -26,4 +45,4 @@ fi
 export M2DM_REQUIRE_WGPU="${M2DM_REQUIRE_WGPU:-1}"
 # lavapipe complains on stderr when there is no runtime directory (CI has none).
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
-exec cargo test --workspace --features wgpu "$@"
+cargo test --features wgpu --test equivalence --test default_model --test cli --test train_cli "$@"

@@ -5,8 +5,6 @@
 //! within 1e-4 relative of scipy's `sqrtm` route (it is within 1e-8) and 1e-10 (1e-8 for rank-deficient
 //! covariances) of the same eigendecomposition route in numpy.
 
-#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
-
 use std::path::PathBuf;
 
 use m2dm_core::npy;

@@ -1,13 +1,10 @@
 //! The acceptance toy: a tiny model trained on three captions, each with a fixed token sequence, must
 //! reproduce those sequences from their captions in at least 90% of positions. Also resumption and the sampler's
 //! contracts (guidance 1, fixed length, inpainting, seeds) on the trained model.
-#![allow(clippy::unwrap_used)]
 
-mod common;
-
+use crate::common::{CODES, N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
-use common::{CODES, N, config, dataset, padded, toy};
 use m2dm_core::run::{RunDir, Silent};
 use m2dm_diffusion::model::Denoise;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
@@ -15,9 +12,6 @@ use m2dm_diffusion::train::{TextConditioning, load_run, train};
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
-
-/// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("m2dm-diffusion-{name}-{}", std::process::id()));
@@ -27,7 +21,7 @@ fn tmp(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = crate::common::serial();
     let device = Default::default();
     let data = dataset();
     let (config, vocabulary) = config(400).for_data(&data);
@@ -89,7 +83,7 @@ fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
 
 #[test]
 fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = crate::common::serial();
     let device = Default::default();
     let data = dataset();
     let (mut config, vocabulary) = config(12).for_data(&data);

@@ -4,8 +4,6 @@
 //! captions and motions in `inputs/` (fixtures in `tests/fixtures/evaluator/` of the workspace). The
 //! embeddings must agree to 1e-4, for the zip checkpoint and for the same checkpoint in the legacy format.
 
-#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
-
 use std::path::PathBuf;
 
 use burn::backend::NdArray;
@@ -44,6 +42,7 @@ fn check(evaluator: &Evaluator<B>) {
 
 #[test]
 fn the_published_layout_reproduces_pytorchs_embeddings() {
+    let _turn = crate::backend_rng();
     let device = Default::default();
     let dir = fixture("published");
     let evaluator = Evaluator::<B>::load(&dir, None, &device).unwrap();
@@ -62,6 +61,7 @@ fn the_published_layout_reproduces_pytorchs_embeddings() {
 
 #[test]
 fn the_legacy_pytorch_format_reads_the_same() {
+    let _turn = crate::backend_rng();
     let device = Default::default();
     let mut files = PublishedFiles::find(&fixture("published")).unwrap();
     files.checkpoint = fixture("legacy/finest.tar");
@@ -70,6 +70,7 @@ fn the_legacy_pytorch_format_reads_the_same() {
 
 #[test]
 fn missing_glove_files_and_bad_checkpoints_are_clear_errors() {
+    let _turn = crate::backend_rng();
     let device = Default::default();
     let tmp = std::env::temp_dir().join(format!("m2dm-eval-import-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);

@@ -2,7 +2,6 @@
 //! one-step transition matrices per category, multiplied out, then Bayes (DESIGN.md §5's required cross-checks),
 //! and the uniform case against VQ-Diffusion's own formulas (`q_pred`, `q_pred_one_timestep`, `q_posterior` of
 //! `image_synthesis/modeling/transformers/diffusion_transformer.py`) written out in scalar f64.
-#![allow(clippy::unwrap_used)]
 
 use burn::backend::NdArray;
 use burn::prelude::*;

@@ -1,16 +1,13 @@
 //! The denoiser conditioned on a frozen pretrained encoder (`text_encoder = "minilm:DIR"`): the tiny
 //! sentence-transformers fixture of `scripts/tiny_sentence_encoder.py` (random weights, so only its features'
-//! distinctness matters). It must learn the toy captions as the built-in encoder does (tests/toy.rs), resume to the
+//! distinctness matters). It must learn the toy captions as the built-in encoder does (`toy`), resume to the
 //! same model, record and reload its encoder, and report a missing one by name.
-#![allow(clippy::unwrap_used)]
-
-mod common;
 
 use std::path::{Path, PathBuf};
 
+use crate::common::{N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
-use common::{N, config, dataset, padded, toy};
 use m2dm_core::run::{RunDir, Silent};
 use m2dm_core::text::{TextEncoder, TextEncoderChoice};
 use m2dm_diffusion::model::{Denoise, DiffusionModel};
@@ -19,9 +16,6 @@ use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, tr
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
-
-/// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn encoder_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/text/minilm_tiny").canonicalize().unwrap()
@@ -43,7 +37,7 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_encoder() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = crate::common::serial();
     let device = Default::default();
     let data = dataset();
     let (config, text) = setup(400);
@@ -99,7 +93,7 @@ fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_
 
 #[test]
 fn a_frozen_run_resumes_to_the_same_model_and_refuses_other_conditioning() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = crate::common::serial();
     let device = Default::default();
     let data = dataset();
     let (mut config, text) = setup(12);

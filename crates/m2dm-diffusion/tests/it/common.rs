@@ -1,6 +1,8 @@
-//! The toy task shared by tests/toy.rs and tests/frozen_text.rs: three captions, each with a fixed token
-//! sequence, and the tiny training config that learns them.
-#![allow(clippy::unwrap_used, dead_code)]
+//! The toy task shared by `toy` and `frozen_text`: three captions, each with a fixed token sequence, and the tiny
+//! training config that learns them.
+#![allow(dead_code)]
+
+use std::sync::{Mutex, MutexGuard};
 
 use m2dm_diffusion::data::{TokenDataset, TokenExample};
 use m2dm_diffusion::train::DiffusionTrainConfig;
@@ -47,4 +49,12 @@ pub fn padded(tokens: &[u32]) -> Vec<u32> {
     let mut ids = tokens.to_vec();
     ids.resize(N, CODES as u32);
     ids
+}
+
+/// The ndarray backend's RNG is global: tests that train take turns, so that a seed means the same weights.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Holds the training turn until dropped (a test that panicked while holding it does not block the rest).
+pub fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }

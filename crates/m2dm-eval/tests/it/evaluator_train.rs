@@ -2,8 +2,6 @@
 //! uninterrupted one, the trained directory loads back to the same embeddings, and training separates the pairs
 //! it sees (R-Precision on its training items well above chance).
 
-#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
-
 use burn::backend::{Autodiff, NdArray};
 use burn::module::Module;
 use m2dm_core::dataset::texts::parse_captions;
@@ -17,9 +15,6 @@ use m2dm_eval::evaluator::{Evaluator, EvaluatorConfig};
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
-
-/// The ndarray backend's RNG (initialisation, dropout) is global: tests that train take turns.
-static BACKEND_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn dataset(clips: usize, seed: u64) -> MotionDataset {
     let config = SynthConfig::new(clips, seed);
@@ -71,7 +66,7 @@ fn embeddings(dir: &std::path::Path, data: &MotionDataset) -> (Vec<f32>, Vec<f32
 
 #[test]
 fn resuming_gives_the_uninterrupted_model_and_the_run_loads_back() {
-    let _turn = BACKEND_RNG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _turn = crate::backend_rng();
     let data = dataset(40, 1);
     assert!(data.len() >= 32, "{} items", data.len());
     let device = Default::default();
@@ -108,7 +103,7 @@ fn resuming_gives_the_uninterrupted_model_and_the_run_loads_back() {
 
 #[test]
 fn training_separates_the_training_pairs() {
-    let _turn = BACKEND_RNG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _turn = crate::backend_rng();
     let data = dataset(40, 2);
     let device = Default::default();
     let tmp = tempfile::tempdir().unwrap();

@@ -1,0 +1,12 @@
+//! m2dm-diffusion's integration tests, in one binary: every test file linked separately re-instantiated burn's
+//! ndarray and autodiff kernels and the training loop (about two minutes of compiling each on 2 cores).
+//!
+//! - [`posterior`]: the tensor posterior and forward marginal against brute force, and against VQ-Diffusion;
+//! - [`toy`]: a tiny model learns three captions; resumption and the sampler's contracts;
+//! - [`frozen_text`]: the same on a frozen pretrained encoder's features.
+#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
+
+mod common;
+mod frozen_text;
+mod posterior;
+mod toy;
