@@ -31,6 +31,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use m2dm_core::Features;
 use m2dm_core::dataset::{Batch, Batcher, Caption, MotionDataset, Split};
 use m2dm_core::run::Progress;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
@@ -284,52 +285,17 @@ fn raw_item(batch: &Batch, b: usize, data: &MotionDataset) -> Vec<f32> {
     x
 }
 
-/// De-normalised VQ-VAE outputs `[batch, frames, dim]` cut to `lengths`.
-fn split_features(
-    vq: &m2dm_vq::train::TrainedVq<Backend>,
-    values: Vec<f32>,
-    frames: usize,
-    lengths: &[usize],
-) -> Vec<Vec<f32>> {
-    let dim = vq.model.feature_dim();
-    lengths
-        .iter()
-        .enumerate()
-        .map(|(b, &n)| {
-            let mut x = values[b * frames * dim..(b * frames + n) * dim].to_vec();
-            vq.stats.denormalize(&mut x);
-            x
-        })
-        .collect()
-}
-
 /// The VQ-VAE reconstruction of raw motions (lengths multiples of the rate).
 fn reconstruct(vq: &m2dm_vq::train::TrainedVq<Backend>, motions: &[Vec<f32>]) -> anyhow::Result<Vec<Vec<f32>>> {
-    let device = backend::device();
     let dim = vq.model.feature_dim();
-    let lengths: Vec<usize> = motions.iter().map(|m| m.len() / dim).collect();
-    let frames = lengths.iter().copied().max().unwrap_or(0);
-    let mut x = vec![0f32; motions.len() * frames * dim];
-    for (b, m) in motions.iter().enumerate() {
-        let mut v = m.clone();
-        vq.stats.normalize(&mut v);
-        x[b * frames * dim..b * frames * dim + v.len()].copy_from_slice(&v);
-    }
-    let t = burn::tensor::Tensor::<Backend, 3>::from_data(
-        burn::tensor::TensorData::new(x, [motions.len(), frames, dim]),
-        &device,
-    );
-    let out = vq.model.forward(t, &lengths)?;
-    let values: Vec<f32> = out.reconstruction.into_data().iter::<f32>().collect();
-    Ok(split_features(vq, values, frames, &lengths))
+    let motions: Vec<Features> = motions.iter().map(|m| Features::new(dim, m.clone())).collect::<Result<_, _>>()?;
+    let motions: Vec<&Features> = motions.iter().collect();
+    Ok(vq.reconstruct_motions(&motions, &backend::device())?.into_iter().map(|f| f.data).collect())
 }
 
 /// Token ids decoded by `vq` into raw features.
 fn decode(vq: &m2dm_vq::train::TrainedVq<Backend>, ids: &[Vec<usize>]) -> anyhow::Result<Vec<Vec<f32>>> {
-    let (features, frames) = vq.model.decode_ids(ids, &backend::device())?;
-    let [_, max_frames, _] = features.dims();
-    let values: Vec<f32> = features.into_data().iter::<f32>().collect();
-    Ok(split_features(vq, values, max_frames, &frames))
+    Ok(vq.decode_motions(ids, &backend::device())?.into_iter().map(|f| f.data).collect())
 }
 
 /// Motions of `lengths` frames decoded from uniformly random code ids drawn with `seed`.
@@ -581,12 +547,13 @@ pub fn evaluate(
                 let mut rng = metric_rng_stream(rep_seed, 10);
                 let picks = sample_indices(&mut rng, data.len(), mm_texts);
                 let generator = &models.generators[g];
-                let max_frames = generator.diffusion.config.model.denoiser.max_tokens * generator.vq.model.rate();
+                let rate = generator.vq.model.rate();
+                let max_frames = generator.diffusion.config.model.denoiser.max_tokens * rate;
                 let mut mm = Vec::with_capacity(mm_texts * options.mm_repeats * dim);
                 for (j, &item) in picks.iter().enumerate() {
                     let it = &data.items()[item];
                     let caption = &it.captions[random_index(&mut rng, it.captions.len())];
-                    let frames = (it.len() / 4 * 4).clamp(4, max_frames);
+                    let frames = (it.len() / rate * rate).clamp(rate, max_frames);
                     let texts = vec![options.prompts(&[caption.text.as_str()])?[0]; options.mm_repeats];
                     let lengths = vec![frames; options.mm_repeats];
                     let cfg =

@@ -204,13 +204,8 @@ impl Generator {
         if tokens.is_empty() {
             bail!("the sampled motion has no token");
         }
-        let device = backend::device();
         let ids: Vec<usize> = tokens.iter().map(|&t| t as usize).collect();
-        let (features, frames) = self.vq.model.decode_ids(&[ids], &device)?;
-        let dim = self.vq.model.feature_dim();
-        let mut values: Vec<f32> = features.into_data().iter::<f32>().take(frames[0] * dim).collect();
-        self.vq.stats.denormalize(&mut values);
-        Ok(Features::new(dim, values)?)
+        Ok(self.vq.decode_motions(&[ids], &backend::device())?.remove(0))
     }
 
     /// Which schedule the model was trained with.

@@ -173,16 +173,6 @@ fn refuse_existing(out: &Path, force: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn write_priorities(out: &Path, priorities: &Priorities) -> anyhow::Result<()> {
-    priorities.validate().context("the computed priorities are invalid")?;
-    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    }
-    let json = serde_json::to_string_pretty(priorities)?;
-    m2dm_core::npy::write_atomic(out, json.as_bytes())?;
-    Ok(())
-}
-
 /// What `priority static` and `priority dynamic` print on stdout besides writing the file.
 #[derive(Serialize)]
 pub(crate) struct ScoreSummary {
@@ -226,7 +216,7 @@ pub(crate) fn static_priority_file(args: &StaticArgs) -> anyhow::Result<ScoreSum
     let train = sequences(&args.vq, &args.data, Split::Train, k)?;
     let frequencies = CodeFrequencies::from_sequences(&train, k)?;
     let priorities = static_priorities(&frequencies, args.measure.into())?.with_vq_run(args.vq.display().to_string());
-    write_priorities(&args.out, &priorities)?;
+    priorities.save(&args.out)?;
     let s = summary(&args.out, &priorities, &frequencies);
     eprintln!(
         "static priorities ({:?}) of {} codes ({} seen in {} training tokens): {:.3}..{:.3} -> {}",
@@ -352,7 +342,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
     let orders = agent_orders(&agent.policy, &train_pieces, &device)?;
     let priorities =
         dynamic::masking_step_priorities(&train_pieces, &orders, k)?.with_vq_run(args.vq.display().to_string());
-    write_priorities(&args.out, &priorities)?;
+    priorities.save(&args.out)?;
     let scores = summary(&args.out, &priorities, &frequencies);
     eprintln!(
         "dynamic priorities of {k} codes ({} seen): {:.3}..{:.3} -> {}",
@@ -364,11 +354,6 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
     let report = DynamicReport { scores, run: run_dir.display().to_string(), training };
     println!("{}", serde_json::to_string(&report)?);
     Ok(ExitCode::SUCCESS)
-}
-
-/// Reads and checks a PRIORITY.json.
-fn read_priorities(path: &Path) -> anyhow::Result<Priorities> {
-    Ok(Priorities::load(path)?)
 }
 
 /// The codes drawn in the schedule plot: `n` of the lowest, middle and highest scores among `candidates`
@@ -421,7 +406,7 @@ struct PlottedCode {
 }
 
 fn run_plot(args: PlotArgs) -> anyhow::Result<ExitCode> {
-    let priorities = read_priorities(&args.priority)?;
+    let priorities = Priorities::load(&args.priority)?;
     if !args.lambda.is_finite() {
         bail!("--lambda {} is not a number", args.lambda);
     }

@@ -21,7 +21,7 @@ pub struct TokenizeArgs {
     #[arg(long)]
     pub data: PathBuf,
     /// Clips encoded at a time.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = m2dm_vq::train::TOKENIZE_BATCH)]
     pub batch: usize,
 }
 

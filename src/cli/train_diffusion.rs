@@ -15,7 +15,6 @@ use m2dm_core::text::TextEncoderChoice;
 use m2dm_core::tokens::{TokenFile, token_path};
 use m2dm_diffusion::data::TokenDataset;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
-use serde::Deserialize;
 
 use crate::backend::{self, Backend, TrainBackend};
 use crate::cli::train::{Preset, RunInputs, data_inputs, load_split, print_summary, start_or_resume, vq_run_inputs};
@@ -65,31 +64,6 @@ pub struct TrainDiffusionArgs {
     pub print_config: bool,
 }
 
-/// The fields of a PRIORITY.json that the schedule needs (files written by hand may hold only these).
-#[derive(Deserialize)]
-struct PriorityFile {
-    scores: Vec<f32>,
-    codebook_size: usize,
-}
-
-/// The scores of a PRIORITY.json for a codebook of `codebook_size` codes, checked as the priority crate checks them
-/// ([`m2dm_priority::validate_scores`]).
-fn read_priorities(path: &Path, codebook_size: usize) -> anyhow::Result<Vec<f32>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let file: PriorityFile =
-        serde_json::from_str(&text).with_context(|| format!("{} is not a priority file", path.display()))?;
-    if file.codebook_size != codebook_size {
-        bail!(
-            "{} holds priorities for a codebook of {} codes, but the VQ-VAE has {codebook_size}",
-            path.display(),
-            file.codebook_size
-        );
-    }
-    m2dm_priority::validate_scores(&file.scores, codebook_size)
-        .with_context(|| format!("{} holds invalid priorities", path.display()))?;
-    Ok(file.scores)
-}
-
 /// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
 pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
     let path = token_path(vq_run, split.name());
@@ -97,7 +71,14 @@ pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::
         let device = backend::device();
         let vq = m2dm_vq::train::load_run::<Backend>(vq_run, &device)?;
         let dataset = load_split(data, vq.config.dataset, split)?;
-        let file = m2dm_vq::train::tokenize(&vq, &dataset, split.name(), &vq_run.display().to_string(), 64, &device)?;
+        let file = m2dm_vq::train::tokenize(
+            &vq,
+            &dataset,
+            split.name(),
+            &vq_run.display().to_string(),
+            m2dm_vq::train::TOKENIZE_BATCH,
+            &device,
+        )?;
         file.write(&path)?;
         eprintln!("tokenised the {split} split: {} items -> {}", file.items.len(), path.display());
     }
@@ -189,7 +170,8 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
         (trained.config.clone(), run, trained.conditioning(), trained.priorities)
     } else {
-        let priorities = args.priority.as_deref().map(|p| read_priorities(p, codebook_size)).transpose()?;
+        let priorities =
+            args.priority.as_deref().map(|p| m2dm_priority::Priorities::load_scores(p, codebook_size)).transpose()?;
         let mut base = base_config(args)?;
         if let Some(choice) = &args.text_encoder {
             base.text_encoder = choice.clone();

@@ -80,7 +80,14 @@ pub fn run(cmd: VqCommand) -> anyhow::Result<ExitCode> {
             let device = backend::device();
             let trained = load_run::<Backend>(&vq, &device)?;
             let dataset = load_split(&data, trained.config.dataset, split)?;
-            let tokens = tokenize(&trained, &dataset, split.name(), &vq.display().to_string(), 64, &device)?;
+            let tokens = tokenize(
+                &trained,
+                &dataset,
+                split.name(),
+                &vq.display().to_string(),
+                m2dm_vq::train::TOKENIZE_BATCH,
+                &device,
+            )?;
             let ids = tokens.items.iter().flat_map(|i| i.tokens.iter().map(|&t| t as usize));
             let usage = CodebookUsage::from_ids(ids, trained.model.codebook_size())?;
             let out = out.unwrap_or_else(|| vq.join("stats"));

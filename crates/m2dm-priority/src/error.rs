@@ -55,6 +55,16 @@ pub enum Error {
     /// Every code's priority score is 0, so the scores order nothing (and cannot be normalised).
     #[error("every code's priority score is 0")]
     AllZero,
+    /// A priority file is for a codebook of another size than the model's.
+    #[error("{} holds priorities for a codebook of {found} codes, but the VQ-VAE has {expected}", path.display())]
+    CodebookMismatch {
+        /// The priority file.
+        path: std::path::PathBuf,
+        /// The model's codebook size.
+        expected: usize,
+        /// The file's `codebook_size`.
+        found: usize,
+    },
     /// A measure that is not a function of code frequencies was asked of the static assessment.
     #[error("{measure:?} is not a static measure (use self_information or entropy_term)")]
     NotStatic {

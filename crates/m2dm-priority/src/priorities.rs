@@ -94,20 +94,70 @@ impl Priorities {
 
     /// Read and check a PRIORITY.json ([`Priorities::validate`]); errors name the file.
     pub fn load(path: &Path) -> Result<Priorities, Error> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| Error::Core(m2dm_core::Error::Read { path: path.to_path_buf(), source }))?;
-        let priorities: Priorities = serde_json::from_str(&text).map_err(|e| {
-            Error::Core(m2dm_core::Error::Parse {
-                path: path.to_path_buf(),
-                line: e.line(),
-                problem: format!("not a priority file: {e}"),
-            })
-        })?;
-        priorities
-            .validate()
-            .map_err(|e| Error::Core(m2dm_core::Error::invalid(path.display().to_string(), e.to_string())))?;
+        let priorities: Priorities = read_json(path)?;
+        priorities.validate().map_err(|e| invalid(path, &e))?;
         Ok(priorities)
     }
+
+    /// Check the table and write it to `path` as pretty JSON, atomically (creating the parent directory).
+    ///
+    /// # Errors
+    ///
+    /// What [`validate`](Self::validate) reports, or the write failing (naming the file).
+    pub fn save(&self, path: &Path) -> Result<(), Error> {
+        self.validate()?;
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .map_err(|source| m2dm_core::Error::Write { path: parent.to_path_buf(), source })?;
+        }
+        let json = serde_json::to_string_pretty(self).map_err(|e| invalid(path, &e))?;
+        m2dm_core::npy::write_atomic(path, json.as_bytes())?;
+        Ok(())
+    }
+
+    /// The scores of a PRIORITY.json for a model of `codebook_size` codes: all that a schedule needs, so a file
+    /// written by hand may hold only `scores` and `codebook_size`. Checked with [`validate_scores`].
+    ///
+    /// # Errors
+    ///
+    /// The file cannot be read or parsed, is for another codebook size ([`Error::CodebookMismatch`]), or holds
+    /// invalid scores (naming the file).
+    pub fn load_scores(path: &Path, codebook_size: usize) -> Result<Vec<f32>, Error> {
+        /// The fields of a PRIORITY.json that a schedule needs.
+        #[derive(Deserialize)]
+        struct Scores {
+            scores: Vec<f32>,
+            codebook_size: usize,
+        }
+        let file: Scores = read_json(path)?;
+        if file.codebook_size != codebook_size {
+            return Err(Error::CodebookMismatch {
+                path: path.to_path_buf(),
+                expected: codebook_size,
+                found: file.codebook_size,
+            });
+        }
+        validate_scores(&file.scores, codebook_size).map_err(|e| invalid(path, &e))?;
+        Ok(file.scores)
+    }
+}
+
+/// A priority file parsed as `T`; errors name the file (and the line of a parse error).
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Error> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| Error::Core(m2dm_core::Error::Read { path: path.to_path_buf(), source }))?;
+    serde_json::from_str(&text).map_err(|e| {
+        Error::Core(m2dm_core::Error::Parse {
+            path: path.to_path_buf(),
+            line: e.line(),
+            problem: format!("not a priority file: {e}"),
+        })
+    })
+}
+
+/// `problem` as an error naming `path`.
+fn invalid(path: &Path, problem: &dyn std::fmt::Display) -> Error {
+    Error::Core(m2dm_core::Error::invalid(path.display().to_string(), problem.to_string()))
 }
 
 /// Checks a score table for a codebook of `codebook_size` codes: `K + 1` scores, all finite and non-negative, not
@@ -189,5 +239,40 @@ mod tests {
         assert_eq!(json["vq_run"], "runs/vq");
         assert_eq!(json["codebook_size"], 2);
         assert_eq!(serde_json::from_value::<Priorities>(json).expect("deserialisable"), priorities);
+    }
+
+    #[test]
+    fn save_load_and_load_scores_round_trip_and_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("nested/PRIORITY.json");
+        let priorities = Priorities {
+            scores: vec![0.5, 1.5, 1.0],
+            method: Method::Static,
+            measure: Measure::SelfInformation,
+            codebook_size: 2,
+            vq_run: Some("runs/vq".into()),
+            counts: Some(vec![3, 1]),
+        };
+        priorities.save(&path).unwrap();
+        assert_eq!(Priorities::load(&path).unwrap(), priorities);
+        assert_eq!(Priorities::load_scores(&path, 2).unwrap(), priorities.scores);
+
+        // Another codebook size is named with both sizes; a hand-written file of only the two fields loads.
+        let e = Priorities::load_scores(&path, 3).unwrap_err();
+        assert!(matches!(e, Error::CodebookMismatch { expected: 3, found: 2, .. }), "{e}");
+        assert!(e.to_string().contains("PRIORITY.json"), "{e}");
+        let minimal = dir.path().join("minimal.json");
+        std::fs::write(&minimal, r#"{"scores": [1, 2, 0], "codebook_size": 2}"#).unwrap();
+        assert_eq!(Priorities::load_scores(&minimal, 2).unwrap(), [1.0, 2.0, 0.0]);
+        assert!(Priorities::load(&minimal).is_err(), "a full table needs its method and measure");
+
+        // Bad scores are refused with the file named, and an invalid table is never written.
+        std::fs::write(&minimal, r#"{"scores": [0, 0, 1], "codebook_size": 2}"#).unwrap();
+        let e = Priorities::load_scores(&minimal, 2).unwrap_err();
+        assert!(e.to_string().contains("minimal.json") && e.to_string().contains("is 0"), "{e}");
+        let bad = Priorities { scores: vec![1.0, f32::NAN, 1.0], ..priorities };
+        let target = dir.path().join("bad.json");
+        assert!(matches!(bad.save(&target).unwrap_err(), Error::NonFiniteScore { index: 1, .. }));
+        assert!(!target.exists());
     }
 }

@@ -390,3 +390,69 @@ fn tiny_model_overfits_eight_clips() {
     eprintln!("overfit: reconstruction {initial:.4} -> {last:.4} ({:.1}x) in {steps} steps", initial / last);
     assert!(last * 10.0 <= initial, "reconstruction error fell from {initial} to {last} only, in {steps} steps");
 }
+
+/// A trained VQ-VAE of [`tiny`] with statistics that are not the identity, so that a missing normalisation shows.
+fn trained(device: &burn::tensor::Device<TestBackend>) -> crate::train::TrainedVq<TestBackend> {
+    let stats = m2dm_core::normalize::MeanStd {
+        mean: (0..DIM).map(|c| 0.1 * c as f32).collect(),
+        std: (0..DIM).map(|c| 0.5 + 0.05 * c as f32).collect(),
+    };
+    crate::train::TrainedVq { config: crate::train::VqTrainConfig::tiny(), model: tiny(device), stats }
+}
+
+#[test]
+fn trained_models_decode_and_reconstruct_whole_motions_in_data_units() {
+    let device = Default::default();
+    let vq = trained(&device);
+    let lengths = [64, 36];
+    let motions: Vec<m2dm_core::Features> = lengths
+        .iter()
+        .enumerate()
+        .map(|(b, &n)| {
+            let mut x = smooth_features(1, n, 10 + b as u64);
+            vq.stats.denormalize(&mut x);
+            m2dm_core::Features::new(DIM, x).unwrap()
+        })
+        .collect();
+    let refs: Vec<&m2dm_core::Features> = motions.iter().collect();
+    let out = vq.reconstruct_motions(&refs, &device).unwrap();
+    assert_eq!(out.iter().map(m2dm_core::Features::frames).collect::<Vec<_>>(), lengths);
+
+    // The same as the model's own forward pass on the normalised, padded batch, then cut and de-normalised.
+    let mut x = vec![0f32; 2 * 64 * DIM];
+    for (b, m) in motions.iter().enumerate() {
+        let row = &mut x[b * 64 * DIM..][..m.data.len()];
+        row.copy_from_slice(&m.data);
+        vq.stats.normalize(row);
+    }
+    let forward = vq.model.forward(tensor::<TestBackend>(x, [2, 64, DIM], &device), &lengths).unwrap();
+    let expected = floats(forward.reconstruction);
+    for (b, m) in out.iter().enumerate() {
+        let mut want = expected[b * 64 * DIM..][..lengths[b] * DIM].to_vec();
+        vq.stats.denormalize(&mut want);
+        assert_eq!(m.data, want, "motion {b}");
+    }
+
+    // Decoding the tokens of the forward pass gives the same motions.
+    let ids = out_ids(&forward.indices, &forward.token_lengths);
+    let decoded = vq.decode_motions(&ids, &device).unwrap();
+    for (d, r) in decoded.iter().zip(&out) {
+        assert_eq!(d.frames(), r.frames());
+        assert!(d.data.iter().zip(&r.data).all(|(a, b)| (a - b).abs() < 1e-5));
+    }
+
+    // One motion through `train::reconstruct` drops the frames that make no whole token (alone, not in a batch
+    // of two: the same up to float rounding).
+    let mut long = motions[1].data.clone();
+    long.extend_from_slice(&motions[1].data[..3 * DIM]);
+    let one = crate::train::reconstruct(&vq, &m2dm_core::Features::new(DIM, long).unwrap(), &device).unwrap();
+    assert_eq!(one.frames(), 36);
+    assert!(one.data.iter().zip(&out[1].data).all(|(a, b)| (a - b).abs() < 1e-5));
+
+    // A length that is not a multiple of the rate, or another width, is an error naming the shape.
+    let odd = m2dm_core::Features::new(DIM, vec![0.0; 37 * DIM]).unwrap();
+    let e = vq.reconstruct_motions(&[&odd], &device).unwrap_err();
+    assert!(matches!(e, Error::Shape { ref got, .. } if got == &vec![37, DIM]), "{e}");
+    let wide = m2dm_core::Features::new(DIM + 1, vec![0.0; 36 * (DIM + 1)]).unwrap();
+    assert!(vq.reconstruct_motions(&[&wide], &device).is_err());
+}

@@ -25,7 +25,7 @@ use m2dm_core::dataset::{Batcher, MotionDataset};
 use m2dm_core::kinematics_tensor::recover_from_ric;
 use m2dm_core::normalize::MeanStd;
 use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
-use m2dm_core::{DatasetKind, MotionLayout};
+use m2dm_core::{DatasetKind, Features, MotionLayout};
 use serde::{Deserialize, Serialize};
 
 use crate::{CodebookUsage, Error, VqVae, VqVaeConfig};
@@ -517,6 +517,65 @@ pub struct TrainedVq<B: Backend> {
     pub stats: MeanStd,
 }
 
+impl<B: Backend> TrainedVq<B> {
+    /// Decodes token sequences (code ids, no `[PAD]`) into motions: one per sequence, `rate` frames per token,
+    /// de-normalised with the statistics the model was trained on.
+    ///
+    /// # Errors
+    ///
+    /// An empty sequence, or an id outside the codebook.
+    pub fn decode_motions(&self, ids: &[Vec<usize>], device: &B::Device) -> Result<Vec<Features>, Error> {
+        let (features, frames) = self.model.decode_ids(ids, device)?;
+        let [_, max_frames, _] = features.dims();
+        self.cut(features, max_frames, &frames)
+    }
+
+    /// Encodes and decodes de-normalised motions as one batch (each padded to the longest); each comes back
+    /// de-normalised, of its own length.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for a motion of another width or whose length is not a positive multiple of the rate.
+    pub fn reconstruct_motions(&self, motions: &[&Features], device: &B::Device) -> Result<Vec<Features>, Error> {
+        let (dim, rate) = (self.model.feature_dim(), self.model.rate());
+        for m in motions {
+            if m.dim != dim || m.frames() == 0 || !m.frames().is_multiple_of(rate) {
+                return Err(Error::Shape {
+                    what: "motion to reconstruct",
+                    expected: format!("(T, {dim}) with T a positive multiple of {rate}"),
+                    got: vec![m.frames(), m.dim],
+                });
+            }
+        }
+        let lengths: Vec<usize> = motions.iter().map(|m| m.frames()).collect();
+        let frames = lengths.iter().copied().max().unwrap_or(0);
+        let mut x = vec![0f32; motions.len() * frames * dim];
+        for (b, m) in motions.iter().enumerate() {
+            let out = &mut x[b * frames * dim..][..m.data.len()];
+            out.copy_from_slice(&m.data);
+            self.stats.normalize(out);
+        }
+        let t = Tensor::<B, 3>::from_data(TensorData::new(x, [motions.len(), frames, dim]), device);
+        let out = self.model.forward(t, &lengths)?;
+        self.cut(out.reconstruction, frames, &lengths)
+    }
+
+    /// Items of a normalised `[batch, frames, dim]` output cut to `lengths` and de-normalised.
+    fn cut(&self, values: Tensor<B, 3>, frames: usize, lengths: &[usize]) -> Result<Vec<Features>, Error> {
+        let dim = self.model.feature_dim();
+        let values: Vec<f32> = values.into_data().iter::<f32>().collect();
+        lengths
+            .iter()
+            .enumerate()
+            .map(|(b, &n)| {
+                let mut x = values[b * frames * dim..][..n * dim].to_vec();
+                self.stats.denormalize(&mut x);
+                Ok(Features::new(dim, x)?)
+            })
+            .collect()
+    }
+}
+
 /// Load the final model of a run (`RUN/model.mpk`), or its last checkpoint when the run is not
 /// finished.
 pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedVq<B>, Error> {
@@ -544,6 +603,10 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedVq
     let model = model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
     Ok(TrainedVq { config, model, stats })
 }
+
+/// Clips that [`tokenize`] encodes at a time unless told otherwise (`m2dm tokenize --batch`): the batch the
+/// commands that tokenise a dataset on the way use.
+pub const TOKENIZE_BATCH: usize = 64;
 
 /// Token ids of every item of `data` (whole clips and sub-clips), cut to a multiple of the rate,
 /// encoded `batch_size` at a time, as a token file for `split`.
@@ -612,11 +675,7 @@ pub fn tokenize<B: Backend>(
 /// Encode and decode one motion with a trained VQ-VAE: features `(T, D)` in, their
 /// reconstruction `(T', D)` out, both de-normalised, with `T' = T − T mod rate` (the last
 /// `T mod rate` frames, which make no whole token, are dropped).
-pub fn reconstruct<B: Backend>(
-    vq: &TrainedVq<B>,
-    features: &m2dm_core::Features,
-    device: &B::Device,
-) -> Result<m2dm_core::Features, Error> {
+pub fn reconstruct<B: Backend>(vq: &TrainedVq<B>, features: &Features, device: &B::Device) -> Result<Features, Error> {
     let dim = vq.model.feature_dim();
     if features.dim != dim {
         return Err(Error::Shape {
@@ -630,11 +689,7 @@ pub fn reconstruct<B: Backend>(
     if frames == 0 {
         return Err(Error::Empty("a motion shorter than one token"));
     }
-    let mut x = features.data[..frames * dim].to_vec();
-    vq.stats.normalize(&mut x);
-    let t = Tensor::<B, 3>::from_data(TensorData::new(x, [1, frames, dim]), device);
-    let out = vq.model.forward(t, &[frames])?;
-    let mut y: Vec<f32> = out.reconstruction.into_data().iter::<f32>().collect();
-    vq.stats.denormalize(&mut y);
-    Ok(m2dm_core::Features::new(dim, y)?)
+    let whole = Features::new(dim, features.data[..frames * dim].to_vec())?;
+    let mut out = vq.reconstruct_motions(&[&whole], device)?;
+    Ok(out.remove(0))
 }
