@@ -56,6 +56,12 @@ pub const LOCK_FILE: &str = "run.lock";
 pub const LOG_FILE: &str = "log.jsonl";
 /// The checkpoint directory of a run.
 pub const CHECKPOINT_DIR: &str = "checkpoint";
+/// The final model of a finished run (every trainer's).
+pub const MODEL_FILE: &str = "model.mpk";
+/// The model's record in [`CHECKPOINT_DIR`].
+pub const CHECKPOINT_MODEL_FILE: &str = "model.mpk";
+/// The optimiser's record in [`CHECKPOINT_DIR`].
+pub const CHECKPOINT_OPTIMIZER_FILE: &str = "optim.mpk";
 const STATE_FILE: &str = "state.json";
 /// `format` of every manifest: what marks a directory as a run of ours.
 const MANIFEST_FORMAT: &str = "m2dm-run";

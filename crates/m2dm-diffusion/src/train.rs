@@ -43,14 +43,12 @@ use crate::model::{Denoise, DiffusionModel, FrozenTextToTokens, TextToTokens, Te
 use crate::process::{LogSchedule, q_sample};
 use crate::schedule::{DEFAULT_WARP_LAMBDA, PerCodeSchedule, ScheduleConfig};
 
-/// The final model of a run.
-pub const MODEL_FILE: &str = "model.mpk";
+pub use m2dm_core::run::MODEL_FILE;
 /// The vocabulary of the run's word encoder (runs with the built-in text encoder).
 pub const VOCABULARY_FILE: &str = "vocabulary.json";
 /// The per-code priority scores the run's schedule uses (absent: the uniform base schedule).
 pub const PRIORITIES_FILE: &str = "priorities.json";
-const CKPT_MODEL: &str = "model.mpk";
-const CKPT_OPTIM: &str = "optim.mpk";
+use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 
 /// Everything a diffusion training run depends on; saved as `RUN/config.json` before the first step.
 ///

@@ -30,10 +30,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::{CodebookUsage, Error, VqVae, VqVaeConfig};
 
-/// The model file of a finished run.
-pub const MODEL_FILE: &str = "model.mpk";
-const CKPT_MODEL: &str = "model.mpk";
-const CKPT_OPTIM: &str = "optim.mpk";
+pub use m2dm_core::run::MODEL_FILE;
+use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 
 /// Everything a VQ-VAE training run depends on; saved as `RUN/config.json` before the first step.
 ///

@@ -39,12 +39,10 @@ use super::words::{TextBatch, WordVocabulary};
 use super::{Evaluator, EvaluatorError, EvaluatorSource};
 use crate::{Embeddings, MatchingScores, R_PRECISION_BATCH, matching_scores};
 
-/// The final model of a run.
-pub const MODEL_FILE: &str = "model.mpk";
+pub use m2dm_core::run::MODEL_FILE;
+use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 /// The word list of a run.
 pub const WORDS_FILE: &str = "words.json";
-const CKPT_MODEL: &str = "model.mpk";
-const CKPT_OPTIM: &str = "optim.mpk";
 
 /// Where the word vectors come from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -36,12 +36,11 @@ use super::policy::{MaskingPolicy, MaskingPolicyConfig};
 use crate::static_priority::PAD_SCORE;
 use crate::{Error, Measure, Method, Priorities};
 
-/// The final policy of a run.
-pub const MODEL_FILE: &str = "model.mpk";
+/// The final policy of a run is [`MODEL_FILE`].
+pub use m2dm_core::run::MODEL_FILE;
+use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 /// The final evaluation of a run.
 pub const EVALUATION_FILE: &str = "evaluation.json";
-const CKPT_MODEL: &str = "model.mpk";
-const CKPT_OPTIM: &str = "optim.mpk";
 /// Rows of one inference batch of the policy.
 const INFERENCE_ROWS: usize = 512;
 
