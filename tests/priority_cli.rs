@@ -5,39 +5,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use common::cli::{m2dm, s, stderr};
+use common::micro::micro_vq;
 use m2dm_core::tokens::{TokenFile, token_path};
-
-/// A finished micro VQ-VAE run (32 codes) on 20 synthetic clips, as tests/train_cli.rs trains it.
-fn micro_vq(tmp: &Path) -> (PathBuf, PathBuf) {
-    let data = tmp.join("synth");
-    let run = tmp.join("vq");
-    assert!(m2dm(&["data", "synth", "--out", s(&data), "--clips", "20"]).status.success());
-    let o = m2dm(&["train", "vq", "--data", "unused", "--out", "unused", "--print-config"]);
-    let mut c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    for (k, v) in [
-        ("width", 32),
-        ("encoder_layers", 1),
-        ("decoder_layers", 1),
-        ("ff_dim", 64),
-        ("codebook_size", 32),
-        ("code_dim", 16),
-    ] {
-        c["model"][k] = v.into();
-    }
-    for (k, v) in
-        [("window", 16), ("batch_size", 4), ("steps", 2), ("warmup_steps", 1), ("val_every", 2), ("val_batches", 1)]
-    {
-        c[k] = v.into();
-    }
-    let config = tmp.join("vq.json");
-    std::fs::write(&config, serde_json::to_string(&c).unwrap()).unwrap();
-    let o = m2dm(&["train", "vq", "--data", s(&data), "--out", s(&run), "--config", s(&config)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    (data, run)
-}
 
 fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()

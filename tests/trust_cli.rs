@@ -296,20 +296,17 @@ fn no_command_writes_nan_and_hostile_files_get_one_line() {
     let o = m2dm(&["motion", "from-bvh", "--bvh", s(&deep), "--out", s(&out)]);
     refused(&o, &["deep.bvh:771:", "nested more than 256"]);
 
+    // `from-bvh` of the fixture BVH written to `name` with its header line starting `key` replaced by `line`.
+    let from_header = |name: &str, key: &str, line: &str| {
+        let path = tmp.path().join(name);
+        fs::write(&path, edited_bvh(tmp.path(), |l, _| if l.starts_with(key) { line.into() } else { l.into() }))
+            .unwrap();
+        m2dm(&["motion", "from-bvh", "--bvh", s(&path), "--out", s(&out)])
+    };
     // `Frames:` claiming a billion frames is answered from what the file holds.
-    let liar = tmp.path().join("liar.bvh");
-    let text =
-        edited_bvh(tmp.path(), |l, _| if l.starts_with("Frames:") { "Frames: 1000000000".into() } else { l.into() });
-    fs::write(&liar, text).unwrap();
-    let o = m2dm(&["motion", "from-bvh", "--bvh", s(&liar), "--out", s(&out)]);
-    refused(&o, &["truncated", "1000000000"]);
+    refused(&from_header("liar.bvh", "Frames:", "Frames: 1000000000"), &["truncated", "1000000000"]);
     // A Frame Time in milliseconds would make hours of motion.
-    let slow = tmp.path().join("slow.bvh");
-    let text =
-        edited_bvh(tmp.path(), |l, _| if l.starts_with("Frame Time:") { "Frame Time: 1000".into() } else { l.into() });
-    fs::write(&slow, text).unwrap();
-    let o = m2dm(&["motion", "from-bvh", "--bvh", s(&slow), "--out", s(&out)]);
-    refused(&o, &["slow.bvh", "at most 3600 s"]);
+    refused(&from_header("slow.bvh", "Frame Time:", "Frame Time: 1000"), &["slow.bvh", "at most 3600 s"]);
 
     // An impossible npy shape and a garbage header: one short line each.
     let bad = tmp.path().join("bad.npy");

@@ -29,10 +29,8 @@ fn setup(steps: u64) -> (DiffusionTrainConfig, TextConditioning) {
     (config, TextConditioning::Frozen(frozen))
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("m2dm-frozen-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+fn tmp(name: &str) -> std::path::PathBuf {
+    crate::common::fresh_dir("frozen", name)
 }
 
 #[test]

@@ -14,9 +14,7 @@ type B = NdArray<f32>;
 type AB = Autodiff<B>;
 
 fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("m2dm-diffusion-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    crate::common::fresh_dir("diffusion", name)
 }
 
 #[test]
