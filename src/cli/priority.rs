@@ -23,7 +23,7 @@ use m2dm_vq::train::VqTrainConfig;
 use serde::Serialize;
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{RunInputs, start_or_resume};
+use crate::cli::train::{RunInputs, resume_run, start_run};
 use crate::cli::train_diffusion::split_tokens;
 use crate::plot::{Curve, curves_png, histogram_png};
 use crate::progress::Bar;
@@ -272,7 +272,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
     inputs.extend(crate::cli::train::vq_run_inputs(&args.vq)?);
     let inputs = RunInputs { kind: "priority-dynamic", what: "a masking-agent run", inputs };
     let (config, run) = if args.resume {
-        let run = start_or_resume(&run_dir, true, "", &inputs)?;
+        let run = resume_run(&run_dir, &inputs)?;
         let config: DynamicConfig =
             run.config().with_context(|| format!("{} is not a dynamic priority run", run_dir.display()))?;
         if config.policy.codebook_size != k {
@@ -290,7 +290,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         }
         refuse_existing(&args.out, args.force)?;
-        let run = start_or_resume(&run_dir, false, &serde_json::to_string_pretty(&config)?, &inputs)?;
+        let run = start_run(&run_dir, &serde_json::to_string_pretty(&config)?, &inputs)?;
         (config, run)
     };
     let train = sequences(&args.vq, &args.data, Split::Train, k)?;

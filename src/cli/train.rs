@@ -161,25 +161,22 @@ pub(crate) fn vq_run_inputs(vq: &Path) -> anyhow::Result<BTreeMap<String, String
     Ok(out)
 }
 
-/// Start a run of `inputs.kind` in `out` with `config_json`, or, with `resume`, reopen it: it must be of that kind,
-/// and its config and inputs must be those it was started with.
-pub(crate) fn start_or_resume(
-    out: &Path,
-    resume: bool,
-    config_json: &str,
-    inputs: &RunInputs,
-) -> anyhow::Result<RunDir> {
-    if resume {
-        let run = RunDir::resume(out)?;
-        run.expect_kind(inputs.kind, inputs.what)?;
-        run.verify_inputs(&inputs.inputs, "pass the --data (and --vq) the run was started with, or start a new run")?;
-        return Ok(run);
-    }
+/// Start a run of `inputs.kind` in `out` with `config_json` (a new or empty directory only).
+pub(crate) fn start_run(out: &Path, config_json: &str, inputs: &RunInputs) -> anyhow::Result<RunDir> {
     Ok(RunDir::start(out, inputs.kind, config_json, inputs.inputs.clone())?)
 }
 
+/// Reopen the run in `out` for `--resume`: it must be of `inputs.kind`, and its config and inputs must be those it
+/// was started with.
+pub(crate) fn resume_run(out: &Path, inputs: &RunInputs) -> anyhow::Result<RunDir> {
+    let run = RunDir::resume(out)?;
+    run.expect_kind(inputs.kind, inputs.what)?;
+    run.verify_inputs(&inputs.inputs, "pass the --data (and --vq) the run was started with, or start a new run")?;
+    Ok(run)
+}
+
 /// The config and run directory of a training command. With `resume`, `out` is reopened with the config saved in
-/// it (see [`start_or_resume`]); otherwise `make` builds the config, which `print_config` prints (then `None`:
+/// it (see [`resume_run`]); otherwise `make` builds the config, which `print_config` prints (then `None`:
 /// nothing to train), and a new run directory is created with it.
 pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
     out: &Path,
@@ -189,7 +186,7 @@ pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
     make: impl FnOnce() -> anyhow::Result<C>,
 ) -> anyhow::Result<Option<(C, RunDir)>> {
     if resume {
-        let run = start_or_resume(out, true, "", &inputs()?)?;
+        let run = resume_run(out, &inputs()?)?;
         let config: C = run.config()?;
         return Ok(Some((config, run)));
     }
@@ -198,7 +195,7 @@ pub(crate) fn open_run<C: Serialize + DeserializeOwned>(
         println!("{}", serde_json::to_string_pretty(&config)?);
         return Ok(None);
     }
-    let run = start_or_resume(out, false, &serde_json::to_string_pretty(&config)?, &inputs()?)?;
+    let run = start_run(out, &serde_json::to_string_pretty(&config)?, &inputs()?)?;
     Ok(Some((config, run)))
 }
 

@@ -17,7 +17,9 @@ use m2dm_diffusion::data::TokenDataset;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{Preset, RunInputs, data_inputs, load_split, print_summary, start_or_resume, vq_run_inputs};
+use crate::cli::train::{
+    Preset, RunInputs, data_inputs, load_split, print_summary, resume_run, start_run, vq_run_inputs,
+};
 use crate::progress::Bar;
 
 /// Where a diffusion run keeps its copy of the VQ-VAE.
@@ -165,7 +167,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
     inputs.extend(vq_run_inputs(&args.vq)?);
     let inputs = RunInputs { kind: "diffusion", what: "a diffusion run", inputs };
     let (config, run, text, priorities) = if args.resume {
-        let run = start_or_resume(&args.out, true, "", &inputs)?;
+        let run = resume_run(&args.out, &inputs)?;
         let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
         (trained.config.clone(), run, trained.conditioning(), trained.priorities)
@@ -194,7 +196,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);
         }
-        let run = start_or_resume(&args.out, false, &serde_json::to_string_pretty(&config)?, &inputs)?;
+        let run = start_run(&args.out, &serde_json::to_string_pretty(&config)?, &inputs)?;
         copy_vq(&args.vq, &run)?;
         (config, run, text, priorities)
     };
