@@ -8,8 +8,8 @@
 //! Run with `cargo test --features wgpu --test equivalence` (add `-- --nocapture` to see the
 //! adapter, the largest differences and the timings). Without an adapter every case prints a
 //! `SKIPPED: no wgpu adapter (...)` line and compares nothing; `M2DM_REQUIRE_WGPU=1` turns that
-//! into a failure. Built without the `wgpu` feature, one test prints the same kind of line (and
-//! fails under `M2DM_REQUIRE_WGPU=1`).
+//! into a failure. Built without the `wgpu` feature, one ignored test stands for them (run with
+//! `--ignored`, it prints the same kind of line, and fails under `M2DM_REQUIRE_WGPU=1`).
 //!
 //! Tolerances are about 15–40× the largest difference measured on lavapipe (see each case).
 
@@ -56,9 +56,12 @@ fn weights_are_materialised_before_they_are_shared() {
     assert!(record_bytes::<Cpu, _>(&fresh) == record_bytes::<Cpu, _>(&fresh));
 }
 
-/// Built without `wgpu` (or without `ndarray`): say loudly that nothing was compared.
+/// Built without `wgpu` (or without `ndarray`, as in the default `scripts/test.sh`): an ignored test with its
+/// reason, so that the summary counts it as ignored, never as a pass; run, it says loudly that nothing was
+/// compared.
 #[cfg(not(all(feature = "ndarray", feature = "wgpu")))]
 #[test]
+#[ignore = "compares nothing without the `wgpu` feature: run scripts/test.sh --wgpu"]
 fn wgpu_equivalence() {
     common::equivalence::skip(
         "equivalence",
