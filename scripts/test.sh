@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Run m2dm's tests.
 #
-#   scripts/test.sh [CARGO TEST ARGS...]          every crate's tests and the CLI tests, on the ndarray backend
+#   scripts/test.sh [CARGO TEST ARGS...]          every crate's tests, the CLI tests and the library example, on the
+#                                                 ndarray backend
 #   scripts/test.sh --wgpu [CARGO TEST ARGS...]   ndarray vs wgpu (tests/equivalence.rs), and generation, training
 #                                                 and the basic commands of a binary built on the wgpu backend
 #   scripts/test.sh --full [CARGO TEST ARGS...]   both (what .ci/run runs)
@@ -19,8 +20,13 @@ case "${1:-}" in
     --full) mode=full; shift ;;
 esac
 
+# The library example (examples/generate.rs) runs too: text to joints with the shipped model, from Rust.
+example_out="$(mktemp -d)"
+trap 'rm -rf "$example_out"' EXIT
+
 if [ "$mode" != wgpu ]; then
     cargo test --workspace "$@"
+    cargo run --quiet --example generate -- "a person walks forward" "$example_out/joints.npy"
 fi
 if [ "$mode" = fast ]; then
     exit 0
@@ -46,3 +52,4 @@ export M2DM_REQUIRE_WGPU="${M2DM_REQUIRE_WGPU:-1}"
 # lavapipe complains on stderr when there is no runtime directory (CI has none).
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 cargo test --features wgpu --test equivalence --test default_model --test cli --test train_cli "$@"
+cargo run --quiet --features wgpu --example generate -- "a person walks forward" "$example_out/joints.npy"

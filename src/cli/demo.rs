@@ -33,11 +33,14 @@ use m2dm_eval::protocol::Interval;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::backend;
-use crate::cli::eval::{EvalOptions, Report, evaluate, table};
-use crate::cli::generate::GenerateArgs;
+use m2dm_pipeline::Generator;
+use m2dm_pipeline::protocol::{EvalOptions, Report, evaluate, table};
+
+use crate::backend::{self, Backend};
+use crate::cli::generate::{GenerateArgs, write_samples};
 use crate::cli::priority::{StaticArgs, StaticMeasure, static_priority_file};
 use crate::cli::side_by_side::{Job, run_side_by_side};
+use crate::progress::Bar;
 
 /// Arguments of `m2dm demo`.
 #[derive(Debug, Args)]
@@ -524,14 +527,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         seed: plan.seed,
     };
     let runs = [("linear".to_owned(), linear.clone()), ("static".to_owned(), static_run.clone())];
-    let report = evaluate(&runs, &evaluator, &data, &options).context("demo stage 7 (evaluation)")?;
+    let report = evaluate::<Backend>(&runs, &evaluator, &data, &options, &backend::device(), &mut Bar::new())
+        .context("demo stage 7 (evaluation)")?;
     t.eval = eval_started.elapsed().as_secs_f64();
 
     let samples_started = Instant::now();
     let samples = out.join("samples");
+    let generator = Generator::<Backend>::load(&static_run, &backend::device()).context("demo stage 7")?;
     for (i, prompt) in PROMPTS.iter().enumerate() {
         let args = GenerateArgs {
-            model: Some(static_run.clone()),
+            model: None,
             text: (*prompt).to_owned(),
             length: None,
             steps: Some(plan.sample_steps),
@@ -545,7 +550,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             // The demo's own folder (checked by `prepare`): its samples are replaced.
             force: true,
         };
-        crate::cli::generate::run(args).with_context(|| format!("demo stage 7 (generating {prompt:?})"))?;
+        write_samples(&generator, &args).with_context(|| format!("demo stage 7 (generating {prompt:?})"))?;
     }
     t.samples = samples_started.elapsed().as_secs_f64();
     t.total = started.elapsed().as_secs_f64();

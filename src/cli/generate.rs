@@ -10,17 +10,12 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use m2dm_core::Features;
-use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::npy;
-use m2dm_core::run::RunDir;
-use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample};
-use m2dm_diffusion::train::{TrainedDiffusion, load_run};
-use m2dm_vq::train::TrainedVq;
+use m2dm_pipeline::bundle::model_dir;
+use m2dm_pipeline::{Generator, Motion, SampleConfig};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::train_diffusion::VQ_DIR;
 use crate::export::{bvh, render};
 
 /// Arguments of `m2dm generate`.
@@ -66,27 +61,6 @@ pub struct GenerateArgs {
     pub force: bool,
 }
 
-/// The shipped default model: `models/default` in the source tree this binary was built from.
-pub const DEFAULT_MODEL_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default");
-
-/// The model directory to use: `--model`, else `$M2DM_MODEL`, else the shipped default model.
-pub fn model_dir(given: Option<&Path>) -> anyhow::Result<PathBuf> {
-    if let Some(dir) = given {
-        return Ok(dir.to_path_buf());
-    }
-    if let Some(dir) = std::env::var_os("M2DM_MODEL") {
-        return Ok(PathBuf::from(dir));
-    }
-    let shipped = PathBuf::from(DEFAULT_MODEL_DIR);
-    if !shipped.join("config.json").is_file() {
-        bail!(
-            "no --model given, and the shipped default model is missing at {} (set --model RUN or M2DM_MODEL)",
-            shipped.display()
-        );
-    }
-    Ok(shipped)
-}
-
 /// `params.json`'s `generator`: what marks a folder as a generation output, which a later `generate` may replace.
 const GENERATOR: &str = "m2dm generate";
 
@@ -125,114 +99,6 @@ struct Tokens<'a> {
     ids: &'a [u32],
 }
 
-/// A loaded diffusion run with its VQ-VAE: everything generation needs.
-pub struct Generator {
-    pub(crate) diffusion: TrainedDiffusion<Backend>,
-    pub(crate) vq: TrainedVq<Backend>,
-    model_dir: PathBuf,
-}
-
-impl Generator {
-    /// Load a diffusion run and the VQ-VAE copied into it.
-    pub fn load(model_dir: &Path) -> anyhow::Result<Generator> {
-        refuse_vq_run(model_dir)?;
-        let device = backend::device();
-        let diffusion = load_run::<Backend>(model_dir, &device)
-            .with_context(|| format!("cannot load the diffusion run {}", model_dir.display()))?;
-        let vq_dir = model_dir.join(VQ_DIR);
-        RunDir::open(model_dir)?.verify_files(&format!("{VQ_DIR}/"))?;
-        let vq = m2dm_vq::train::load_run::<Backend>(&vq_dir, &device)
-            .with_context(|| format!("cannot load the VQ-VAE of {} from {}", model_dir.display(), vq_dir.display()))?;
-        if vq.model.codebook_size() != diffusion.config.model.denoiser.num_codes {
-            bail!(
-                "{}: the diffusion model is for {} codes but its VQ-VAE has {}",
-                model_dir.display(),
-                diffusion.config.model.denoiser.num_codes,
-                vq.model.codebook_size()
-            );
-        }
-        Ok(Generator { diffusion, vq, model_dir: model_dir.to_path_buf() })
-    }
-
-    /// Frames per token.
-    pub fn rate(&self) -> usize {
-        self.vq.model.rate()
-    }
-
-    /// Longest motion, frames.
-    pub fn max_frames(&self) -> usize {
-        self.diffusion.config.model.denoiser.max_tokens * self.rate()
-    }
-
-    /// Checks a requested length in frames and turns it into tokens.
-    pub fn length_tokens(&self, frames: usize) -> anyhow::Result<usize> {
-        let rate = self.rate();
-        if frames == 0 || frames > self.max_frames() || !frames.is_multiple_of(rate) {
-            bail!("--length {frames}: a length must be a multiple of {rate} frames in {rate}..={}", self.max_frames());
-        }
-        Ok(frames / rate)
-    }
-
-    /// Samples token sequences, one per seed.
-    pub fn sample(
-        &self,
-        text: &str,
-        length_frames: Option<usize>,
-        config: &SampleConfig,
-        count: usize,
-    ) -> anyhow::Result<Vec<Sampled>> {
-        if text.trim().is_empty() {
-            bail!("the text is empty; say what the motion should show, for example --text \"a person walks forward\"");
-        }
-        let length = length_frames.map(|f| self.length_tokens(f)).transpose()?;
-        let device = backend::device();
-        let schedule = self.diffusion.log_schedule(&device);
-        let request = SampleRequest { text: text.to_owned(), length, known: Vec::new() };
-        // One call per sample, each with its own seed, so sample i does not depend on --count.
-        (0..count)
-            .map(|i| {
-                let config = SampleConfig { seed: config.seed + i as u64, ..config.clone() };
-                let mut out =
-                    sample(&self.diffusion.model, &schedule, std::slice::from_ref(&request), &config, &device)?;
-                Ok(out.remove(0))
-            })
-            .collect()
-    }
-
-    /// De-normalised features of a token sequence.
-    pub fn decode(&self, tokens: &[u32]) -> anyhow::Result<Features> {
-        if tokens.is_empty() {
-            bail!("the sampled motion has no token");
-        }
-        let ids: Vec<usize> = tokens.iter().map(|&t| t as usize).collect();
-        Ok(self.vq.decode_motions(&[ids], &backend::device())?.remove(0))
-    }
-
-    /// Which schedule the model was trained with.
-    pub fn schedule_name(&self) -> &'static str {
-        if self.diffusion.priorities.is_some() { "per-code" } else { "uniform" }
-    }
-}
-
-/// A VQ-VAE run given as `--model` gets a message that says what to pass (a diffusion run), before loading it as
-/// one fails on a missing field. Runs with a manifest say their kind; older ones are told by their config.
-fn refuse_vq_run(model_dir: &Path) -> anyhow::Result<()> {
-    let Ok(run) = RunDir::open(model_dir) else { return Ok(()) };
-    let is_vq = match run.kind() {
-        Some(kind) => kind == "vq",
-        None => !model_dir.join("vocabulary.json").exists() && run.config::<m2dm_vq::train::VqTrainConfig>().is_ok(),
-    };
-    if is_vq {
-        bail!(
-            "{} is a VQ-VAE run (from `m2dm train vq`); --model takes a diffusion run (from `m2dm train diffusion \
-             --vq {}`), which holds its VQ-VAE in vq/",
-            model_dir.display(),
-            model_dir.display()
-        );
-    }
-    Ok(())
-}
-
 /// Whether `dir` holds what an earlier `m2dm generate` wrote: a `params.json` marked as ours and otherwise only
 /// the files a generation writes, or only numbered sample folders that are each such an output.
 fn is_generation_output(dir: &Path) -> bool {
@@ -253,7 +119,7 @@ fn is_generation_output(dir: &Path) -> bool {
 
 /// Refuse an `--out` that holds files of the user's: it must not exist, be empty, or be an earlier generation
 /// output, unless `force`.
-fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
+pub(crate) fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
     if !out.exists() || force {
         return Ok(());
     }
@@ -274,37 +140,33 @@ fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
 
 /// Write one sample's files into `dir`.
 fn write_sample(
-    generator: &Generator,
-    sampled: &Sampled,
+    generator: &Generator<Backend>,
+    motion: Motion,
     params: &Params<'_>,
     dir: &Path,
     render_files: bool,
-) -> anyhow::Result<usize> {
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let features = generator.decode(&sampled.tokens)?;
-    let layout = generator.vq.config.dataset.layout();
-    let joints = recover_from_ric(&features, &layout)?;
-    let frames = features.frames();
+    let Motion { sampled, features, joints } = motion;
     let a = features.into_array();
     npy::write_f32(&dir.join("features.npy"), &a.shape, &a.data)?;
     let j = joints.clone().into_array();
     npy::write_f32(&dir.join("joints.npy"), &j.shape, &j.data)?;
     let tokens = Tokens {
-        codebook_size: generator.vq.model.codebook_size(),
-        pad_id: generator.vq.model.codebook_size(),
+        codebook_size: generator.codebook_size(),
+        pad_id: generator.codebook_size(),
         tokens: &sampled.tokens,
         ids: &sampled.ids,
     };
     npy::write_atomic(&dir.join("tokens.json"), serde_json::to_string_pretty(&tokens)?.as_bytes())?;
-    let params = Params { frames, ..*params };
-    npy::write_atomic(&dir.join("params.json"), serde_json::to_string_pretty(&params)?.as_bytes())?;
+    npy::write_atomic(&dir.join("params.json"), serde_json::to_string_pretty(params)?.as_bytes())?;
     if render_files {
-        let fps = f64::from(layout.fps);
+        let fps = f64::from(generator.layout().fps);
         bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, units: bvh::Units::Metres })?;
         let options = render::RenderOptions { fps, title: Some(params.text.to_owned()), ..Default::default() };
         render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
     }
-    Ok(frames)
+    Ok(())
 }
 
 /// Run `m2dm generate`.
@@ -314,7 +176,22 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     }
     check_output_dir(&args.out, args.force)?;
     let started = Instant::now();
-    let generator = Generator::load(&model_dir(args.model.as_deref())?)?;
+    let generator = Generator::<Backend>::load(&model_dir(args.model.as_deref())?, &backend::device())?;
+    let sampled_in = write_samples(&generator, &args)?;
+    eprintln!(
+        "sampled {} motion(s) in {sampled_in:.1} s, total {:.1} s ({} backend, {})",
+        args.count,
+        started.elapsed().as_secs_f64(),
+        backend::NAME,
+        <Backend as burn::tensor::backend::Backend>::name(&backend::device())
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Generates `args.count` motions with a loaded `generator` (`args.model` is not read) and writes them into
+/// `args.out` (its checks are the caller's), each as soon as it is drawn, so an interrupt keeps what is done.
+/// Returns the seconds spent sampling.
+pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs) -> anyhow::Result<f64> {
     let config = SampleConfig {
         steps: args.steps,
         guidance: args.guidance,
@@ -322,16 +199,15 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
         temperature: args.temperature,
         seed: args.seed,
     };
-    let diffusion_steps = generator.diffusion.schedule.steps();
+    let diffusion_steps = generator.diffusion_steps();
     config.validate(diffusion_steps)?;
-    let model = generator.model_dir.display().to_string();
-    let text_encoder = generator.diffusion.config.text_encoder.to_string();
-    // Each sample is written and reported as soon as it is drawn, so an interrupt keeps what is done.
+    let model = generator.dir().display().to_string();
+    let text_encoder = generator.text_encoder();
     let mut sampled_in = 0.0;
     for i in 0..args.count {
         let t = Instant::now();
         let config = SampleConfig { seed: args.seed + i as u64, ..config.clone() };
-        let sampled = generator.sample(&args.text, args.length, &config, 1)?.remove(0);
+        let motion = generator.generate(&args.text, args.length, &config)?;
         sampled_in += t.elapsed().as_secs_f64();
         let dir = if args.count == 1 { args.out.clone() } else { args.out.join(format!("{i:03}")) };
         let params = Params {
@@ -344,21 +220,15 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
             truncation: args.truncation,
             temperature: args.temperature,
             length_frames: args.length,
-            frames: 0,
+            frames: motion.frames(),
             schedule: generator.schedule_name(),
             text_encoder: &text_encoder,
             model: &model,
             backend: backend::NAME,
         };
-        let frames = write_sample(&generator, &sampled, &params, &dir, !args.no_render)?;
-        eprintln!("{}: {} tokens, {frames} frames -> {}", i, sampled.tokens.len(), dir.display());
+        let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());
+        write_sample(generator, motion, &params, &dir, !args.no_render)?;
+        eprintln!("{i}: {tokens} tokens, {frames} frames -> {}", dir.display());
     }
-    eprintln!(
-        "sampled {} motion(s) in {sampled_in:.1} s, total {:.1} s ({} backend, {})",
-        args.count,
-        started.elapsed().as_secs_f64(),
-        backend::NAME,
-        <Backend as burn::tensor::backend::Backend>::name(&backend::device())
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok(sampled_in)
 }

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{LoadReport, MotionDataset, Split};
@@ -106,12 +106,8 @@ fn vq_config(args: &TrainVqArgs) -> anyhow::Result<VqTrainConfig> {
 
 /// Load one split, saying on stderr what the loader skipped.
 pub fn load_split(dir: &Path, kind: DatasetKind, split: Split) -> anyhow::Result<MotionDataset> {
-    let data = MotionDataset::load(dir, kind, split)
-        .with_context(|| format!("cannot load the {split} split of {}", dir.display()))?;
+    let data = m2dm_pipeline::data::load_split(dir, kind, split)?;
     warn_skipped(split, data.report());
-    if data.is_empty() {
-        bail!("the {split} split of {} has no usable clip", dir.display());
-    }
     Ok(data)
 }
 

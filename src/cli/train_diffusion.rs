@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use m2dm_core::dataset::Split;
 use m2dm_core::run::RunDir;
@@ -17,13 +17,8 @@ use m2dm_diffusion::data::TokenDataset;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{
-    Preset, RunInputs, data_inputs, load_split, print_summary, resume_run, start_run, vq_run_inputs,
-};
+use crate::cli::train::{Preset, RunInputs, data_inputs, print_summary, resume_run, start_run, vq_run_inputs};
 use crate::progress::Bar;
-
-/// Where a diffusion run keeps its copy of the VQ-VAE.
-pub const VQ_DIR: &str = "vq";
 
 /// Arguments of `m2dm train diffusion`.
 #[derive(Debug, Args)]
@@ -68,61 +63,23 @@ pub struct TrainDiffusionArgs {
 
 /// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
 pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
-    let path = token_path(vq_run, split.name());
-    if !path.is_file() {
-        let device = backend::device();
-        let vq = m2dm_vq::train::load_run::<Backend>(vq_run, &device)?;
-        let dataset = load_split(data, vq.config.dataset, split)?;
-        let file = m2dm_vq::train::tokenize(
-            &vq,
-            &dataset,
-            split.name(),
-            &vq_run.display().to_string(),
-            m2dm_vq::train::TOKENIZE_BATCH,
-            &device,
-        )?;
-        file.write(&path)?;
-        eprintln!("tokenised the {split} split: {} items -> {}", file.items.len(), path.display());
+    let tokens = m2dm_pipeline::data::split_tokens::<Backend>(vq_run, data, split, &backend::device())?;
+    if tokens.tokenised {
+        eprintln!(
+            "tokenised the {split} split: {} items -> {}",
+            tokens.file.items.len(),
+            token_path(vq_run, split.name()).display()
+        );
     }
-    Ok(TokenFile::read(&path)?)
+    Ok(tokens.file)
 }
 
 fn token_dataset(file: &TokenFile, codebook_size: usize) -> anyhow::Result<TokenDataset> {
-    if file.header.codebook_size != codebook_size {
-        bail!(
-            "the {} tokens come from a codebook of {} codes, but the VQ-VAE has {codebook_size}; run `m2dm tokenize` again",
-            file.header.split,
-            file.header.codebook_size
-        );
-    }
-    let (data, skipped) = TokenDataset::from_token_file(file)?;
+    let (data, skipped) = m2dm_pipeline::data::token_dataset(file, codebook_size)?;
     if skipped > 0 {
         eprintln!("warning: {skipped} {} item(s) without a caption are left out", file.header.split);
     }
     Ok(data)
-}
-
-/// The files of a VQ-VAE run that decoding needs, copied into `RUN/vq/`.
-pub const VQ_FILES: [&str; 4] = [m2dm_core::run::CONFIG_FILE, m2dm_vq::train::MODEL_FILE, "Mean.npy", "Std.npy"];
-
-/// Copy what decoding needs of a VQ-VAE run into `RUN/vq/`, and record the copies' fingerprints in the run's
-/// manifest, so that loading the run notices a `vq/` swapped for another VQ-VAE.
-fn copy_vq(vq_run: &Path, run: &RunDir) -> anyhow::Result<()> {
-    let dest = run.path().join(VQ_DIR);
-    std::fs::create_dir_all(&dest).with_context(|| format!("cannot create {}", dest.display()))?;
-    let mut copied = Vec::new();
-    for name in VQ_FILES {
-        let from = vq_run.join(name);
-        if !from.is_file() {
-            bail!("{} is missing: is {} a finished VQ-VAE run?", from.display(), vq_run.display());
-        }
-        let bytes = std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
-        m2dm_core::npy::write_atomic(&dest.join(name), &bytes)?;
-        copied.push(format!("{VQ_DIR}/{name}"));
-    }
-    let names: Vec<&str> = copied.iter().map(String::as_str).collect();
-    run.record_files(&names)?;
-    Ok(())
 }
 
 fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig> {
@@ -197,7 +154,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             return Ok(serde_json::Value::Null);
         }
         let run = start_run(&args.out, &serde_json::to_string_pretty(&config)?, &inputs)?;
-        copy_vq(&args.vq, &run)?;
+        m2dm_pipeline::bundle::copy_vq(&args.vq, &run)?;
         (config, run, text, priorities)
     };
     let text_encoder = match &text {

@@ -1,0 +1,201 @@
+//! Text to motion with a trained diffusion run: [`Generator`] loads the run and the VQ-VAE bundled in it once, and
+//! turns captions into token ids, features and joints as often as asked.
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::backend::Backend;
+use m2dm_core::kinematics::recover_from_ric;
+use m2dm_core::run::RunDir;
+use m2dm_core::{Features, Joints, MotionLayout};
+use m2dm_diffusion::LogSchedule;
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample};
+use m2dm_diffusion::train::TrainedDiffusion;
+use m2dm_vq::train::TrainedVq;
+
+use crate::bundle::{VQ_DIR, refuse_vq_run};
+use crate::error::{Error, Result, loading};
+
+/// A generated motion: the sampled ids and the motion they decode to.
+#[derive(Clone, Debug)]
+pub struct Motion {
+    /// The sampled ids: all positions, and the motion's tokens (those before the first `[PAD]`).
+    pub sampled: Sampled,
+    /// De-normalised features, `frames × dim`.
+    pub features: Features,
+    /// Joint positions recovered from the features, `frames × joints × 3`, metres.
+    pub joints: Joints,
+}
+
+impl Motion {
+    /// Frames.
+    pub fn frames(&self) -> usize {
+        self.features.frames()
+    }
+}
+
+/// A loaded diffusion run with its VQ-VAE, on one device: everything generation needs.
+pub struct Generator<B: Backend> {
+    diffusion: TrainedDiffusion<B>,
+    vq: TrainedVq<B>,
+    schedule: LogSchedule<B>,
+    dir: PathBuf,
+    device: B::Device,
+}
+
+impl<B: Backend> Generator<B> {
+    /// Loads the diffusion run in `dir` and the VQ-VAE copied into it (`dir/vq`) onto `device`.
+    ///
+    /// # Errors
+    /// [`Error::VqRunGiven`] for a VQ-VAE run; [`Error::Load`] for a run that does not load (the source says
+    /// why); a `vq/` that is not the one the run was trained with; [`Error::CodebookMismatch`].
+    pub fn load(dir: &Path, device: &B::Device) -> Result<Self> {
+        refuse_vq_run(dir)?;
+        let diffusion = m2dm_diffusion::train::load_run::<B>(dir, device).map_err(loading("the diffusion run", dir))?;
+        let vq_dir = dir.join(VQ_DIR);
+        RunDir::open(dir)?.verify_files(&format!("{VQ_DIR}/"))?;
+        let vq = m2dm_vq::train::load_run::<B>(&vq_dir, device)
+            .map_err(loading(&format!("the VQ-VAE of {} from", dir.display()), &vq_dir))?;
+        let denoiser = diffusion.config.model.denoiser.num_codes;
+        if vq.model.codebook_size() != denoiser {
+            return Err(Error::CodebookMismatch { path: dir.to_path_buf(), denoiser, vq: vq.model.codebook_size() });
+        }
+        let schedule = diffusion.log_schedule(device);
+        Ok(Generator { diffusion, vq, schedule, dir: dir.to_path_buf(), device: device.clone() })
+    }
+
+    /// The diffusion run.
+    pub fn diffusion(&self) -> &TrainedDiffusion<B> {
+        &self.diffusion
+    }
+
+    /// The VQ-VAE that decodes its tokens.
+    pub fn vq(&self) -> &TrainedVq<B> {
+        &self.vq
+    }
+
+    /// The run's directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The device the models are on.
+    pub fn device(&self) -> &B::Device {
+        &self.device
+    }
+
+    /// The motion layout of the data the run was trained on.
+    pub fn layout(&self) -> MotionLayout {
+        self.vq.config.dataset.layout()
+    }
+
+    /// Frames per token.
+    pub fn rate(&self) -> usize {
+        self.vq.model.rate()
+    }
+
+    /// Codes in the codebook (`[PAD]` is this id).
+    pub fn codebook_size(&self) -> usize {
+        self.vq.model.codebook_size()
+    }
+
+    /// Longest sequence, tokens.
+    pub fn max_tokens(&self) -> usize {
+        self.diffusion.config.model.denoiser.max_tokens
+    }
+
+    /// Longest motion, frames.
+    pub fn max_frames(&self) -> usize {
+        self.max_tokens() * self.rate()
+    }
+
+    /// The diffusion steps `T` the model was trained with.
+    pub fn diffusion_steps(&self) -> usize {
+        self.diffusion.schedule.steps()
+    }
+
+    /// Which schedule the model was trained with: `per-code` (priorities) or `uniform`.
+    pub fn schedule_name(&self) -> &'static str {
+        if self.diffusion.priorities.is_some() { "per-code" } else { "uniform" }
+    }
+
+    /// The text encoder the model conditions on (`builtin`, `clip:DIR`, `minilm:DIR`).
+    pub fn text_encoder(&self) -> String {
+        self.diffusion.config.text_encoder.to_string()
+    }
+
+    /// Checks a length in frames and turns it into tokens.
+    ///
+    /// # Errors
+    /// [`Error::Length`] unless `frames` is a multiple of the rate in `rate..=max_frames`.
+    pub fn length_tokens(&self, frames: usize) -> Result<usize> {
+        let rate = self.rate();
+        if frames == 0 || frames > self.max_frames() || !frames.is_multiple_of(rate) {
+            return Err(Error::Length { frames, rate, max: self.max_frames() });
+        }
+        Ok(frames / rate)
+    }
+
+    /// Samples the token ids of one motion for `text`, `frames` long (`None`: the model chooses), with
+    /// `config` (its seed included).
+    ///
+    /// # Errors
+    /// [`Error::EmptyText`], [`Error::Length`], settings the sampler refuses.
+    pub fn sample(&self, text: &str, frames: Option<usize>, config: &SampleConfig) -> Result<Sampled> {
+        if text.trim().is_empty() {
+            return Err(Error::EmptyText);
+        }
+        let length = frames.map(|f| self.length_tokens(f)).transpose()?;
+        let request = SampleRequest { text: text.to_owned(), length, known: Vec::new() };
+        Ok(self.sample_batch(std::slice::from_ref(&request), config)?.remove(0))
+    }
+
+    /// Samples a batch of requests at once (lengths in tokens), with one random stream seeded by `config`.
+    ///
+    /// # Errors
+    /// What the sampler refuses (an empty batch, a length out of range, bad settings).
+    pub fn sample_batch(&self, requests: &[SampleRequest], config: &SampleConfig) -> Result<Vec<Sampled>> {
+        Ok(sample(&self.diffusion.model, &self.schedule, requests, config, &self.device)?)
+    }
+
+    /// The de-normalised features of a motion's tokens.
+    ///
+    /// # Errors
+    /// [`Error::NothingToDecode`] for an empty sequence; an id that is not a code.
+    pub fn decode(&self, tokens: &[u32]) -> Result<Features> {
+        if tokens.is_empty() {
+            return Err(Error::NothingToDecode);
+        }
+        let ids: Vec<usize> = tokens.iter().map(|&t| t as usize).collect();
+        Ok(self.decode_batch(&[ids])?.remove(0))
+    }
+
+    /// The de-normalised features of several token sequences, decoded as one batch.
+    ///
+    /// # Errors
+    /// An empty sequence or an id that is not a code.
+    pub fn decode_batch(&self, ids: &[Vec<usize>]) -> Result<Vec<Features>> {
+        Ok(self.vq.decode_motions(ids, &self.device)?)
+    }
+
+    /// Joint positions of features in the run's layout.
+    ///
+    /// # Errors
+    /// Features of another width.
+    pub fn joints(&self, features: &Features) -> Result<Joints> {
+        Ok(recover_from_ric(features, &self.layout())?)
+    }
+
+    /// One motion for `text`: [`sample`](Self::sample), [`decode`](Self::decode) and [`joints`](Self::joints).
+    ///
+    /// # Errors
+    /// As those.
+    pub fn generate(&self, text: &str, frames: Option<usize>, config: &SampleConfig) -> Result<Motion> {
+        let sampled = self.sample(text, frames, config)?;
+        if sampled.tokens.is_empty() {
+            return Err(Error::NoTokens { text: text.to_owned() });
+        }
+        let features = self.decode(&sampled.tokens)?;
+        let joints = self.joints(&features)?;
+        Ok(Motion { sampled, features, joints })
+    }
+}
