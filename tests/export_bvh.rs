@@ -9,9 +9,9 @@ mod common;
 use common::cli::{fixture, m2dm, s, stderr};
 
 use bvh_anim::ChannelType;
-use m2dm::export::bvh::{BvhOptions, Units, bvh_joint_name, to_bvh_string};
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, Skeleton, npy};
+use m2dm_motion_io::export::bvh::{BvhOptions, Units, bvh_joint_name, to_bvh_string};
 
 type Mat = [[f64; 3]; 3];
 

@@ -8,9 +8,9 @@ mod common;
 
 use common::cli::{fixture, m2dm, s, stderr};
 
-use m2dm::export::render::{CameraMode, RenderOptions, View, encode_gif};
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, npy};
+use m2dm_motion_io::export::render::{CameraMode, RenderOptions, View, encode_gif};
 
 /// A decoded GIF: its size, and per frame the delay (1/100 s) and the composed RGBA image.
 struct Decoded {

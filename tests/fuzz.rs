@@ -19,12 +19,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use m2dm::import::bvh::Bvh;
-use m2dm::import::map::{JointMap, Mapper, map_template};
 use m2dm_core::dataset::texts::parse_captions;
 use m2dm_core::dataset::{MotionDataset, Split, check_dir};
 use m2dm_core::layout::MotionLayout;
 use m2dm_core::{DatasetKind, npy};
+use m2dm_motion_io::import::bvh::Bvh;
+use m2dm_motion_io::import::map::{JointMap, Mapper, map_template};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -309,8 +309,9 @@ fn bvh_seeds() -> Vec<Vec<u8>> {
         "fixture",
     )
     .expect("joints");
-    let options = m2dm::export::bvh::BvhOptions { fps: 20.0, units: m2dm::export::bvh::Units::Metres };
-    let ours = m2dm::export::bvh::to_bvh_string(&short, &options).expect("bvh");
+    let options =
+        m2dm_motion_io::export::bvh::BvhOptions { fps: 20.0, units: m2dm_motion_io::export::bvh::Units::Metres };
+    let ours = m2dm_motion_io::export::bvh::to_bvh_string(&short, &options).expect("bvh");
     let mocapbank = fs::read_to_string(fixtures().join("bvh/mocapbank.bvh")).expect("fixture");
     // The fixture cut to its first 30 frames, so that each input imports quickly.
     let mut cut = String::new();
@@ -344,7 +345,7 @@ fn bvh_target() -> Target {
         run: Box::new(|input| {
             if let Ok(bvh) = Bvh::parse(&text(input), Path::new("fuzz.bvh")) {
                 assert_eq!(bvh.values.len(), bvh.frames() * bvh.channels);
-                if let Ok(m) = m2dm::import::import(&bvh, None) {
+                if let Ok(m) = m2dm_motion_io::import::import(&bvh, None) {
                     assert!(m.features.data.iter().all(|v| v.is_finite()), "an import wrote a non-finite feature");
                     assert!(m.joints.positions.iter().flatten().all(|v| v.is_finite()));
                 }

@@ -9,13 +9,13 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::cli::{fixture, m2dm, s, stderr};
-use m2dm::export::bvh::{BvhOptions, Units, to_bvh_string};
-use m2dm::import::bvh::{Bvh, resampled_frames};
-use m2dm::import::map::JointMap;
-use m2dm::import::{Error, Imported, import, import_file};
 use m2dm_core::features::features_from_joints;
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, Skeleton, npy};
+use m2dm_motion_io::export::bvh::{BvhOptions, Units, to_bvh_string};
+use m2dm_motion_io::import::bvh::{Bvh, resampled_frames};
+use m2dm_motion_io::import::map::JointMap;
+use m2dm_motion_io::import::{Error, Imported, import, import_file};
 
 fn bvh_fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bvh").join(name)

@@ -10,8 +10,8 @@ use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{FEATURES_DIR, JOINTS_DIR, TEXTS_DIR, check_dir};
 use m2dm_core::synth::{SynthConfig, write_dataset};
 
-use crate::import::dataset::{self, CaptionSource};
-use crate::import::map::JointMap;
+use m2dm_motion_io::import::dataset::{self, CaptionSource};
+use m2dm_motion_io::import::map::JointMap;
 
 /// Dataset commands.
 #[derive(Debug, Subcommand)]

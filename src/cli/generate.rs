@@ -16,7 +16,7 @@ use m2dm_pipeline::{Generator, Motion, SampleConfig};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::export::{bvh, render};
+use m2dm_motion_io::export::{bvh, render};
 
 /// Arguments of `m2dm generate`.
 #[derive(Debug, Args)]

@@ -11,8 +11,8 @@ use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{DatasetKind, Features, Joints, MotionLayout, Skeleton, npy};
 
 use crate::cli::paths::check_distinct;
-use crate::export::{bvh, render};
-use crate::import;
+use m2dm_motion_io::export::{bvh, render};
+use m2dm_motion_io::import;
 
 /// Motion conversions and export.
 #[derive(Debug, Subcommand)]

@@ -25,8 +25,8 @@ use serde::Serialize;
 use crate::backend::{self, Backend, TrainBackend};
 use crate::cli::train::{RunInputs, resume_run, start_run};
 use crate::cli::train_diffusion::split_tokens;
-use crate::plot::{Curve, curves_png, histogram_png};
 use crate::progress::Bar;
+use m2dm_motion_io::plot::{Curve, curves_png, histogram_png};
 
 /// Priority commands.
 #[derive(Debug, Subcommand)]

@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::backend::{self, Backend};
 use crate::cli::train::load_split;
-use crate::plot::usage_histogram_png;
+use m2dm_motion_io::plot::usage_histogram_png;
 
 /// VQ-VAE commands.
 #[derive(Debug, Subcommand)]

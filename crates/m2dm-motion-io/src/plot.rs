@@ -3,6 +3,13 @@
 
 use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
+use crate::error::{Error, Result};
+
+/// Fails with an [`Error::Invalid`] of the plot unless `holds`.
+fn ensure(holds: bool, problem: impl FnOnce() -> String) -> Result<()> {
+    if holds { Ok(()) } else { Err(Error::invalid("plot", problem())) }
+}
+
 /// Most bars drawn; larger codebooks are binned (consecutive codes summed).
 pub const MAX_BARS: usize = 512;
 
@@ -11,14 +18,14 @@ pub const MAX_BARS: usize = 512;
 /// Codes are in index order, left to right; with more than [`MAX_BARS`] codes, consecutive codes
 /// are summed into `MAX_BARS` bins. Bars are scaled to the largest bin; unused codes leave gaps,
 /// which is what the figure is for.
-pub fn usage_histogram_png(counts: &[u64], width: u32, height: u32) -> anyhow::Result<Vec<u8>> {
-    anyhow::ensure!(!counts.is_empty(), "no codes to plot");
-    anyhow::ensure!(width >= 64 && height >= 64, "a plot needs at least 64 × 64 pixels");
+pub fn usage_histogram_png(counts: &[u64], width: u32, height: u32) -> Result<Vec<u8>> {
+    ensure(!counts.is_empty(), || "no codes to plot".to_owned())?;
+    ensure(width >= 64 && height >= 64, || "a plot needs at least 64 × 64 pixels".to_owned())?;
     let per_bin = counts.len().div_ceil(MAX_BARS);
     let bins: Vec<u64> = counts.chunks(per_bin).map(|c| c.iter().sum()).collect();
     let top = bins.iter().copied().max().unwrap_or(0).max(1) as f32;
     let mut pm =
-        Pixmap::new(width, height).ok_or_else(|| anyhow::anyhow!("cannot allocate a {width}×{height} image"))?;
+        Pixmap::new(width, height).ok_or_else(|| Error::Image(format!("cannot allocate a {width}×{height} image")))?;
     pm.fill(Color::WHITE);
     let (left, right, bottom, top_margin) = (8.0f32, 8.0f32, 12.0f32, 8.0f32);
     let plot_w = width as f32 - left - right;
@@ -45,7 +52,7 @@ pub fn usage_histogram_png(counts: &[u64], width: u32, height: u32) -> anyhow::R
     if let Some(path) = pb.finish() {
         pm.stroke_path(&path, &axis, &Stroke { width: 1.0, ..Stroke::default() }, Transform::identity(), None);
     }
-    pm.encode_png().map_err(|e| anyhow::anyhow!("cannot encode the plot as PNG: {e}"))
+    pm.encode_png().map_err(|e| Error::Image(format!("cannot encode the plot as PNG: {e}")))
 }
 
 /// One curve of a [`curves_png`] panel: values at evenly spaced x, in `[0, 1]`.
@@ -92,20 +99,20 @@ fn axes(pm: &mut Pixmap, left: f32, top: f32, w: f32, h: f32) {
     }
 }
 
-fn new_pixmap(width: u32, height: u32) -> anyhow::Result<Pixmap> {
-    anyhow::ensure!(width >= 64 && height >= 64, "a plot needs at least 64 × 64 pixels");
+fn new_pixmap(width: u32, height: u32) -> Result<Pixmap> {
+    ensure(width >= 64 && height >= 64, || "a plot needs at least 64 × 64 pixels".to_owned())?;
     let mut pm =
-        Pixmap::new(width, height).ok_or_else(|| anyhow::anyhow!("cannot allocate a {width}×{height} image"))?;
+        Pixmap::new(width, height).ok_or_else(|| Error::Image(format!("cannot allocate a {width}×{height} image")))?;
     pm.fill(Color::WHITE);
     Ok(pm)
 }
 
 /// A histogram of `values` in `bins` equal bins between their minimum and maximum, `width × height` pixels, as PNG
 /// bytes, titled `title`, with the range written under the x axis.
-pub fn histogram_png(values: &[f32], bins: usize, title: &str, width: u32, height: u32) -> anyhow::Result<Vec<u8>> {
-    anyhow::ensure!(!values.is_empty(), "no values to plot");
-    anyhow::ensure!(bins > 0, "a histogram needs at least one bin");
-    anyhow::ensure!(values.iter().all(|v| v.is_finite()), "a value to plot is not finite");
+pub fn histogram_png(values: &[f32], bins: usize, title: &str, width: u32, height: u32) -> Result<Vec<u8>> {
+    ensure(!values.is_empty(), || "no values to plot".to_owned())?;
+    ensure(bins > 0, || "a histogram needs at least one bin".to_owned())?;
+    ensure(values.iter().all(|v| v.is_finite()), || "a value to plot is not finite".to_owned())?;
     let lo = values.iter().copied().fold(f32::INFINITY, f32::min);
     let hi = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let span = (hi - lo).max(1e-6);
@@ -136,26 +143,26 @@ pub fn histogram_png(values: &[f32], bins: usize, title: &str, width: u32, heigh
     draw_text(&mut pm, left, y, &format!("{lo:.3}"), [0, 0, 0], 1.0);
     let hi_text = format!("{hi:.3}");
     draw_text(&mut pm, width as f32 - right - 8.0 * hi_text.len() as f32, y, &hi_text, [0, 0, 0], 1.0);
-    pm.encode_png().map_err(|e| anyhow::anyhow!("cannot encode the plot as PNG: {e}"))
+    pm.encode_png().map_err(|e| Error::Image(format!("cannot encode the plot as PNG: {e}")))
 }
 
 /// Panels of curves side by side, each titled, y from 0 (bottom) to 1 (top), x over the curve's samples; the
 /// legend (one line per curve of the first panel, in its colour) is written under the panels. `width × height`
 /// pixels, as PNG bytes.
-pub fn curves_png(panels: &[(&str, Vec<Curve>)], width: u32, height: u32) -> anyhow::Result<Vec<u8>> {
-    anyhow::ensure!(!panels.is_empty(), "no panel to plot");
+pub fn curves_png(panels: &[(&str, Vec<Curve>)], width: u32, height: u32) -> Result<Vec<u8>> {
+    ensure(!panels.is_empty(), || "no panel to plot".to_owned())?;
     let mut pm = new_pixmap(width, height)?;
     let legend_lines = panels[0].1.len() as f32;
     let (margin, top_margin, bottom) = (10.0f32, 20.0f32, 16.0 + 12.0 * legend_lines);
     let panel_w = (width as f32 - margin) / panels.len() as f32 - margin;
     let plot_h = height as f32 - top_margin - bottom;
-    anyhow::ensure!(panel_w > 16.0 && plot_h > 16.0, "the plot is too small for {} panels", panels.len());
+    ensure(panel_w > 16.0 && plot_h > 16.0, || format!("the plot is too small for {} panels", panels.len()))?;
     for (i, (title, curves)) in panels.iter().enumerate() {
         let left = margin + i as f32 * (panel_w + margin);
         axes(&mut pm, left, top_margin, panel_w, plot_h);
         draw_text(&mut pm, left + 4.0, 4.0, title, [0, 0, 0], 1.0);
         for curve in curves {
-            anyhow::ensure!(curve.values.len() >= 2, "a curve needs at least two points");
+            ensure(curve.values.len() >= 2, || "a curve needs at least two points".to_owned())?;
             let step = panel_w / (curve.values.len() - 1) as f32;
             let mut pb = PathBuilder::new();
             for (x, &v) in curve.values.iter().enumerate() {
@@ -174,7 +181,7 @@ pub fn curves_png(panels: &[(&str, Vec<Curve>)], width: u32, height: u32) -> any
     for (j, curve) in panels[0].1.iter().enumerate() {
         draw_text(&mut pm, margin, top_margin + plot_h + 8.0 + 12.0 * j as f32, &curve.label, curve.color, 1.0);
     }
-    pm.encode_png().map_err(|e| anyhow::anyhow!("cannot encode the plot as PNG: {e}"))
+    pm.encode_png().map_err(|e| Error::Image(format!("cannot encode the plot as PNG: {e}")))
 }
 
 #[cfg(test)]

@@ -9,47 +9,7 @@ use m2dm_core::{DatasetKind, Joints, Skeleton};
 pub mod bvh;
 pub mod render;
 
-/// Result with [`Error`].
-pub type Result<T, E = Error> = std::result::Result<T, E>;
-
-/// Errors of the exporters. Each names the value, the skeleton or the file at fault.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum Error {
-    /// An option or the input is out of its valid range.
-    #[error("{what}: {problem}")]
-    Invalid {
-        /// What was invalid (an option, the input motion).
-        what: String,
-        /// Why.
-        problem: String,
-    },
-    /// The joints are not of a skeleton this exporter supports.
-    #[error("{exporter} needs {expected}, got {found} joints per frame{hint}")]
-    Skeleton {
-        /// Which exporter.
-        exporter: &'static str,
-        /// The supported skeletons, in words.
-        expected: &'static str,
-        /// Joints per frame in the input.
-        found: usize,
-        /// An explanation for a known but unsupported skeleton (empty otherwise).
-        hint: &'static str,
-    },
-    /// The GIF encoder failed (it encodes in memory; writing the file is [`Error::Core`]).
-    #[error("cannot encode the GIF")]
-    Gif(#[source] gif::EncodingError),
-    /// Writing the output file failed (the error names the file).
-    #[error(transparent)]
-    Core(#[from] m2dm_core::Error),
-}
-
-impl Error {
-    /// Shorthand for [`Error::Invalid`].
-    pub fn invalid(what: impl Into<String>, problem: impl Into<String>) -> Error {
-        Error::Invalid { what: what.into(), problem: problem.into() }
-    }
-}
+pub use crate::error::{Error, Result};
 
 /// The skeleton of a joints array, from its joint count: 22 is t2m (HumanML3D), 21 is KIT-ML.
 pub fn skeleton_of(joints: &Joints) -> Option<Skeleton> {

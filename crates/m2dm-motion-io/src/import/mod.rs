@@ -23,85 +23,15 @@ pub mod bvh;
 pub mod dataset;
 pub mod map;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use m2dm_core::features::features_from_joints;
 use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{Features, Joints, MotionLayout, Skeleton};
 
+pub use crate::error::{Error, Result};
 use bvh::{Bvh, resampled_frames};
 use map::{JointMap, Mapper};
-
-/// Result with [`Error`].
-pub type Result<T, E = Error> = std::result::Result<T, E>;
-
-/// Errors of the importers. Each names the file (and line), the map or the value at fault.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum Error {
-    /// A file could not be read.
-    #[error("cannot read {}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A BVH (or captions) file is malformed.
-    #[error("{}:{line}: {problem}", path.display())]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// What is wrong.
-        problem: String,
-    },
-    /// A joint map file is not valid TOML of the map format.
-    #[error("cannot parse the joint map {}", path.display())]
-    MapFile {
-        /// The map file.
-        path: PathBuf,
-        /// The TOML error (with its line and column).
-        #[source]
-        source: toml::de::Error,
-    },
-    /// A joint map does not fit the file, or has a bad value.
-    #[error("joint map {map}: {problem}")]
-    Map {
-        /// The map's name (its file for a map file).
-        map: String,
-        /// What is wrong.
-        problem: String,
-    },
-    /// No built-in map fits the file's skeleton and no map was given.
-    #[error(
-        "{}: unknown skeleton, none of the built-in joint maps (t2m, cmu-poser, mocapbank) fits it. Its joints: \
-         {joints}. Write a map file naming the BVH joint of each t2m joint (an end site is PARENT.end) and pass \
-         it with --map MAP.toml, for example:\n{template}",
-        path.display()
-    )]
-    UnknownSkeleton {
-        /// The BVH file.
-        path: PathBuf,
-        /// Its joint names, comma-separated.
-        joints: String,
-        /// A map file to start from.
-        template: String,
-    },
-    /// An input or option is out of its valid range.
-    #[error("{what}: {problem}")]
-    Invalid {
-        /// What was invalid.
-        what: String,
-        /// Why.
-        problem: String,
-    },
-    /// Feature extraction or writing failed (the error names the file or array).
-    #[error(transparent)]
-    Core(#[from] m2dm_core::Error),
-}
 
 /// The frame rate of HumanML3D motions.
 pub const FPS: f64 = 20.0;
