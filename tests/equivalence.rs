@@ -79,8 +79,8 @@ mod wgpu_vs_ndarray {
     use burn::tensor::{Bool, Tensor, TensorData};
     use m2dm_core::MotionLayout;
     use m2dm_core::kinematics_tensor::recover_from_ric;
-    use m2dm_core::text::TextFeatures;
     use m2dm_diffusion::DenoiserConfig;
+    use m2dm_text::TextFeatures;
     use m2dm_vq::VqVaeConfig;
 
     use crate::common::equivalence::{self as eq, Tolerance, assert_close, assert_equivalent};
@@ -342,7 +342,7 @@ mod wgpu_vs_ndarray {
     /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.
     #[test]
     fn clip_text_tiny() {
-        use m2dm_core::text::ClipTextConfig;
+        use m2dm_text::ClipTextConfig;
         let ids = caption_ids(49406, 49407, 0, 49406);
         assert_equivalent!("clip text tiny", Tolerance::rel_abs(1e-4, 1e-5),
             build: |device| ClipTextConfig::tiny().init(device),
@@ -359,7 +359,7 @@ mod wgpu_vs_ndarray {
     /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.
     #[test]
     fn bert_tiny_mean_pooled() {
-        use m2dm_core::text::BertConfig;
+        use m2dm_text::BertConfig;
         let ids = caption_ids(101, 102, 0, 30000);
         let pad = TensorData::new(
             ids.iter::<i64>().enumerate().map(|(i, _)| i % 10 >= [10, 6, 3][i / 10]).collect::<Vec<bool>>(),

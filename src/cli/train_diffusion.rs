@@ -11,10 +11,10 @@ use anyhow::Context;
 use clap::Args;
 use m2dm_core::dataset::Split;
 use m2dm_core::run::RunDir;
-use m2dm_core::text::TextEncoderChoice;
 use m2dm_core::tokens::{TokenFile, token_path};
 use m2dm_diffusion::data::TokenDataset;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
+use m2dm_text::TextEncoderChoice;
 
 use crate::backend::{self, Backend, TrainBackend};
 use crate::cli::train::{Preset, RunInputs, data_inputs, print_summary, resume_run, start_run, vq_run_inputs};
@@ -144,7 +144,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
                 let frozen = choice
                     .load::<Backend>(&backend::device())?
                     .with_context(|| format!("cannot load the text encoder {choice}"))?;
-                let dim = m2dm_core::text::TextEncoder::<Backend>::dim(&frozen);
+                let dim = m2dm_text::TextEncoder::<Backend>::dim(&frozen);
                 (base.for_frozen_text(&train_data, choice, dim), TextConditioning::Frozen(frozen))
             }
         };

@@ -15,7 +15,7 @@
 //!   progress.
 //! - [`fingerprint`]: content fingerprints of the files a run depends on.
 //! - [`tokens`]: the token files that `m2dm tokenize` writes and the later stages read.
-//! - [`text`]: the text-encoder trait and the built-in word encoder with its vocabulary.
+//! - [`nn`]: burn layers applied in fewer, larger operations (the transformer encoder every model uses).
 //! - [`timing`]: summaries of repeated timings for the benchmarks.
 //!
 //! Nothing here picks a burn backend; tensor code is generic over `B: Backend`.
@@ -35,7 +35,6 @@ pub mod quat;
 pub mod run;
 pub mod skeleton;
 pub mod synth;
-pub mod text;
 pub mod timing;
 pub mod tokens;
 

@@ -18,8 +18,8 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
-use m2dm_core::text::Vocabulary;
 use m2dm_core::timing::Timing;
+use m2dm_text::Vocabulary;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -328,7 +328,7 @@ mod tests {
         assert_eq!(config.model.denoiser.num_codes, 9);
         assert_eq!(config.model.text.vocab_size, vocabulary.len());
         for caption in CAPTIONS {
-            assert!(!vocabulary.ids(caption).contains(&m2dm_core::text::UNK_ID), "{caption}");
+            assert!(!vocabulary.ids(caption).contains(&m2dm_text::UNK_ID), "{caption}");
         }
     }
 

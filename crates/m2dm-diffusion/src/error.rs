@@ -43,9 +43,12 @@ pub enum Error {
         /// The value given.
         value: f64,
     },
-    /// An error of the core crate (files, run directories, text encoding).
+    /// An error of the core crate (files, run directories).
     #[error(transparent)]
     Core(#[from] m2dm_core::Error),
+    /// A text encoder failed (its tokeniser, its checkpoint, a caption).
+    #[error(transparent)]
+    Text(#[from] m2dm_text::Error),
     /// The parts of a model do not fit together (widths, vocabulary or codebook sizes).
     #[error("model mismatch: {0}")]
     Model(String),

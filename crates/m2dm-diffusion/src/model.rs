@@ -10,7 +10,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor};
-use m2dm_core::text::{FrozenTextEncoder, TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
+use m2dm_text::{FrozenTextEncoder, TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
 
 use crate::Error;
 use crate::denoiser::{Denoiser, DenoiserConfig, DenoiserContext};

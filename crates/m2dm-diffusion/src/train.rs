@@ -29,7 +29,7 @@ use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
 use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
-use m2dm_core::text::{FrozenTextEncoder, TextEncoder, TextEncoderChoice, Vocabulary, WordEncoderConfig};
+use m2dm_text::{FrozenTextEncoder, TextEncoder, TextEncoderChoice, Vocabulary, WordEncoderConfig};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -42,7 +42,7 @@ use burn::tensor::activation::{log_softmax, silu};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::nn::linear;
-use m2dm_core::text::TextFeatures;
+use m2dm_text::TextFeatures;
 
 pub use block::{AdaLayerNorm, CrossKeys, DenoiserBlock};
 
@@ -236,7 +236,7 @@ impl<B: Backend> Denoiser<B> {
     /// - `x_t`: `[batch, N]`, ids in `0..K + 2` (`K` is `[PAD]`, `K + 1` `[MASK]`), `1 ≤ N ≤ max_tokens`
     /// - `t`: `[batch]`, diffusion steps (`1..=T`)
     /// - `text`: tokens `[batch, L, text_dim]`, padding `[batch, L]` (from a
-    ///   [`TextEncoder`](m2dm_core::text::TextEncoder)); the pooled vector is not used
+    ///   [`TextEncoder`](m2dm_text::TextEncoder)); the pooled vector is not used
     /// - `drop_text`: `[batch]`
     /// - output: `[batch, N, K + 1]`, log-probabilities (log-softmax over the last dimension)
     ///

@@ -5,7 +5,7 @@ use burn::backend::{Autodiff, NdArray};
 use burn::module::Module;
 use burn::record::{BinBytesRecorder, FullPrecisionSettings, Recorder};
 use burn::tensor::{Bool, Int, Tensor, TensorData, Tolerance, backend::Backend};
-use m2dm_core::text::{TextEncoder, TextFeatures, Vocabulary, WordEncoderConfig};
+use m2dm_text::{TextEncoder, TextFeatures, Vocabulary, WordEncoderConfig};
 
 use super::{Denoiser, DenoiserConfig};
 use crate::Error;

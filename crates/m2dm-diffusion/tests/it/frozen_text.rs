@@ -9,10 +9,10 @@ use crate::common::{N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_core::text::{TextEncoder, TextEncoderChoice};
 use m2dm_diffusion::model::{Denoise, DiffusionModel};
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
+use m2dm_text::{TextEncoder, TextEncoderChoice};
 
 type B = NdArray<f32>;
 type AB = Autodiff<B>;
@@ -132,7 +132,7 @@ fn a_frozen_run_resumes_to_the_same_model_and_refuses_other_conditioning() {
     // The config asks for MiniLM; built-in conditioning is refused, and the other way round.
     let other = tmp("other");
     let run = RunDir::create(&other, &serde_json::to_string(&config).unwrap()).unwrap();
-    let words = TextConditioning::Words(m2dm_core::text::Vocabulary::build(data.captions(), 1));
+    let words = TextConditioning::Words(m2dm_text::Vocabulary::build(data.captions(), 1));
     let err = train::<AB>(&config, &run, &words, None, &data, None, &device, &mut Silent, None).unwrap_err();
     assert!(err.to_string().contains("minilm:"), "{err}");
     let (builtin, _) = DiffusionTrainConfig::tiny().for_data(&data);

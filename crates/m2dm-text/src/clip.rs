@@ -122,7 +122,7 @@ impl ClipTextConfig {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] / [`Error::Parse`] for the file, [`Error::Invalid`] for an unknown `hidden_act` or a
+    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an unknown `hidden_act` or a
     /// config [`validate`](Self::validate) rejects.
     pub fn from_hf_config(path: &Path) -> Result<ClipTextConfig> {
         let json: HfConfig = hf::read_json(path)?;
@@ -157,7 +157,7 @@ impl ClipTextConfig {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] naming the field at fault.
+    /// [`m2dm_core::Error::Invalid`] naming the field at fault.
     pub fn validate(&self) -> Result<()> {
         let sizes = [
             ("vocab_size", self.vocab_size),
@@ -327,7 +327,7 @@ impl<B: Backend> ClipTextModel<B> {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
+    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
     /// checkpoint keys that are missing or misshapen.
     pub fn load_safetensors(self, path: &Path) -> Result<ClipTextModel<B>> {
         let map = self.key_table();
@@ -393,7 +393,7 @@ impl<B: Backend> ClipTextEncoder<B> {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] when the tokeniser yields ids the model has no embedding for, or more ids than its
+    /// [`m2dm_core::Error::Invalid`] when the tokeniser yields ids the model has no embedding for, or more ids than its
     /// context, or when the projection width differs from the hidden width (a [`TextEncoder`] has one width for
     /// tokens and pooled vector; every OpenAI ViT text tower has them equal).
     pub fn new(model: ClipTextModel<B>, tokenizer: TextTokenizer) -> Result<ClipTextEncoder<B>> {
@@ -432,7 +432,7 @@ impl<B: Backend> ClipTextEncoder<B> {
     /// # Errors
     ///
     /// What [`ClipTextConfig::from_hf_config`], [`ClipTextModel::load_safetensors`], the tokeniser loaders and
-    /// [`new`](Self::new) report; [`Error::Read`] naming `tokenizer.json` when neither tokeniser file exists.
+    /// [`new`](Self::new) report; [`m2dm_core::Error::Read`] naming `tokenizer.json` when neither tokeniser file exists.
     pub fn from_pretrained(dir: &Path, device: &B::Device) -> Result<ClipTextEncoder<B>> {
         let config_path = dir.join("config.json");
         let config = if config_path.is_file() {
@@ -449,7 +449,7 @@ impl<B: Backend> ClipTextEncoder<B> {
         } else {
             let source =
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no tokenizer.json nor bpe_simple_vocab_16e6.txt.gz");
-            return Err(Error::Read { path: json, source });
+            return Err(m2dm_core::Error::Read { path: json, source }.into());
         };
         ClipTextEncoder::new(model, tokenizer)
     }

@@ -21,9 +21,9 @@ use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Tensor, TensorData};
 
-use crate::run::Progress;
-use crate::text::{BertTextEncoder, ClipTextEncoder, TextEncoder, TextFeatures};
+use crate::{BertTextEncoder, ClipTextEncoder, TextEncoder, TextFeatures};
 use crate::{Error, Result};
+use m2dm_core::run::Progress;
 
 /// Which text encoder a diffusion model is conditioned on, as the command line (`--text-encoder`) and a run's
 /// `config.json` spell it: `builtin`, `clip:PATH` or `minilm:PATH`.
@@ -67,12 +67,13 @@ impl TextEncoderChoice {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] naming the directory when it does not exist.
+    /// [`m2dm_core::Error::Read`] naming the directory when it does not exist.
     pub fn canonicalize(&self) -> Result<TextEncoderChoice> {
         match self {
             TextEncoderChoice::Builtin => Ok(TextEncoderChoice::Builtin),
             TextEncoderChoice::Pretrained { kind, path } => {
-                let absolute = path.canonicalize().map_err(|source| Error::Read { path: path.clone(), source })?;
+                let absolute =
+                    path.canonicalize().map_err(|source| m2dm_core::Error::Read { path: path.clone(), source })?;
                 Ok(TextEncoderChoice::Pretrained { kind: *kind, path: absolute })
             }
         }
@@ -221,7 +222,7 @@ impl FrozenTextEncoder {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] when a caption's vectors are not `dim` wide.
+    /// [`m2dm_core::Error::Invalid`] when a caption's vectors are not `dim` wide.
     pub fn from_features(
         dim: usize,
         features: impl IntoIterator<Item = (String, CaptionFeatures)>,
@@ -372,8 +373,8 @@ mod tests {
     use burn::backend::NdArray;
 
     use super::*;
-    use crate::run::Silent;
-    use crate::text::{Vocabulary, WordEncoderConfig};
+    use crate::{Vocabulary, WordEncoderConfig};
+    use m2dm_core::run::Silent;
 
     type TestBackend = NdArray<f32>;
 
@@ -383,7 +384,7 @@ mod tests {
 
     const CAPTIONS: [&str; 3] = ["a person walks forward", "someone jumps", "a person waves the left hand twice"];
 
-    fn word_encoder() -> crate::text::WordEncoder<TestBackend> {
+    fn word_encoder() -> crate::WordEncoder<TestBackend> {
         let vocabulary = Vocabulary::build(CAPTIONS, 1);
         WordEncoderConfig::new(vocabulary.len())
             .with_dim(8)

@@ -21,7 +21,7 @@ pub const UNK_ID: u32 = 1;
 /// word, so "person's" and "don't" are one word each, while quotes around a word are dropped.
 ///
 /// ```
-/// use m2dm_core::text::split_words;
+/// use m2dm_text::split_words;
 /// assert_eq!(split_words("A person's arms, raised 'high'!"), ["a", "person's", "arms", "raised", "high"]);
 /// ```
 pub fn split_words(text: &str) -> Vec<String> {
@@ -155,25 +155,26 @@ impl Vocabulary {
     ///
     /// # Errors
     ///
-    /// [`Error::Write`] naming the file.
+    /// [`m2dm_core::Error::Write`] naming the file.
     pub fn save(&self, path: &Path) -> Result<()> {
         let json = serde_json::to_string_pretty(self).map_err(|e| Error::invalid("vocabulary", e.to_string()))?;
-        crate::npy::write_atomic(path, json.as_bytes())
+        Ok(m2dm_core::npy::write_atomic(path, json.as_bytes())?)
     }
 
     /// Reads a vocabulary written by [`save`](Self::save).
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] if the file cannot be read, [`Error::Parse`] (with the line) if it is not a valid
+    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not a valid
     /// vocabulary.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
-        serde_json::from_str(&text).map_err(|e| Error::Parse {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
+        Ok(serde_json::from_str(&text).map_err(|e| m2dm_core::Error::Parse {
             path: path.to_path_buf(),
             line: e.line(),
             problem: e.to_string(),
-        })
+        })?)
     }
 }
 
@@ -262,13 +263,13 @@ mod tests {
         assert_eq!(Vocabulary::load(&path).expect("read back"), vocab);
         std::fs::write(&path, "{\"min_count\": 1,\n \"words\": [\"<unk>\", \"<pad>\"]}").expect("written");
         match Vocabulary::load(&path) {
-            Err(Error::Parse { path: p, problem, .. }) => {
+            Err(Error::Core(m2dm_core::Error::Parse { path: p, problem, .. })) => {
                 assert_eq!(p, path);
                 assert!(problem.contains("must start with"), "{problem}");
             }
             other => panic!("expected a parse error, got {other:?}"),
         }
-        assert!(matches!(Vocabulary::load(&dir.join("missing.json")), Err(Error::Read { .. })));
+        assert!(matches!(Vocabulary::load(&dir.join("missing.json")), Err(Error::Core(m2dm_core::Error::Read { .. }))));
         std::fs::remove_dir_all(&dir).expect("cleaned up");
     }
 

@@ -13,6 +13,7 @@
 
 pub mod bert;
 pub mod clip;
+pub mod error;
 pub mod frozen;
 mod hf;
 pub mod tokenizer;
@@ -28,7 +29,7 @@ pub use tokenizer::{TextTokenizer, TokenBatch};
 pub use vocabulary::{PAD, PAD_ID, UNK, UNK_ID, Vocabulary, split_words};
 pub use word_encoder::{WordEncoder, WordEncoderConfig};
 
-use crate::Result;
+pub use error::{Error, MisshapenTensor, Result};
 
 /// Features of a batch of captions, as a [`TextEncoder`] yields them.
 ///
@@ -60,6 +61,6 @@ pub trait TextEncoder<B: Backend> {
     /// # Errors
     ///
     /// [`Error::EmptyCaption`](crate::Error::EmptyCaption) naming the first caption that is empty after trimming
-    /// (or has no words), and [`Error::Invalid`](crate::Error::Invalid) for an empty batch.
+    /// (or has no words), and [`m2dm_core::Error::Invalid`](crate::Error::Invalid) for an empty batch.
     fn encode(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>>;
 }

@@ -46,7 +46,7 @@ impl WordEncoderConfig {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] naming the field at fault.
+    /// [`m2dm_core::Error::Invalid`] naming the field at fault.
     pub fn validate(&self) -> Result<()> {
         let invalid = |field: &str, problem: String| Err(Error::invalid(format!("word encoder `{field}`"), problem));
         if self.vocab_size < 2 {
@@ -73,7 +73,7 @@ impl WordEncoderConfig {
     ///
     /// # Errors
     ///
-    /// What [`validate`](Self::validate) reports, and [`Error::Invalid`] when `vocabulary.len()` is not
+    /// What [`validate`](Self::validate) reports, and [`m2dm_core::Error::Invalid`] when `vocabulary.len()` is not
     /// `vocab_size`.
     pub fn try_init<B: Backend>(&self, vocabulary: Vocabulary, device: &B::Device) -> Result<WordEncoder<B>> {
         self.validate()?;
@@ -158,7 +158,7 @@ impl<B: Backend> WordEncoder<B> {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption without words.
+    /// [`m2dm_core::Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption without words.
     pub fn ids(&self, texts: &[&str]) -> Result<Vec<Vec<u32>>> {
         if texts.is_empty() {
             return Err(Error::invalid("captions", "no caption to encode (the batch is empty)"));
@@ -194,7 +194,7 @@ impl<B: Backend> WordEncoder<B> {
         assert_eq!(padding.dims(), [batch, len], "word encoder: padding mask shape differs from the ids' shape");
         let position = self.position.val().narrow(0, 0, len).unsqueeze::<3>(); // [1, L, dim]
         let x = self.dropout.forward(self.embedding.forward(ids) + position); // [batch, L, dim]
-        let x = crate::nn::transformer_encoder(&self.transformer, x, Some(padding.clone()));
+        let x = m2dm_core::nn::transformer_encoder(&self.transformer, x, Some(padding.clone()));
         let pad3 = padding.clone().unsqueeze_dim::<3>(2).expand([batch, len, self.dim]);
         // A fill, not a product: nothing from padding positions reaches the tokens or the pooled vector.
         let tokens = self.norm.forward(x).mask_fill(pad3, 0.0); // [batch, L, dim]
@@ -234,7 +234,7 @@ mod tests {
     use burn::tensor::Tolerance;
 
     use super::*;
-    use crate::text::UNK_ID;
+    use crate::UNK_ID;
 
     type TestBackend = NdArray<f32>;
     type TestAutodiffBackend = Autodiff<TestBackend>;
@@ -330,7 +330,7 @@ mod tests {
             }
         }
         let err = encoder.encode(&[], &device).expect_err("an empty batch");
-        assert!(matches!(err, Error::Invalid { .. }), "{err:?}");
+        assert!(matches!(err, Error::Core(m2dm_core::Error::Invalid { .. })), "{err:?}");
         assert_eq!(
             Error::EmptyCaption { index: 3 }.to_string(),
             "caption 3 is empty: it has no words (letters or digits)"
@@ -388,7 +388,7 @@ mod tests {
         let row = |word: &str| &embedding[vocab.id(word) as usize * 16..][..16];
         assert!(row("walks").iter().any(|g| g.abs() > 0.0), "a used word gets a gradient");
         assert!(row("circle").iter().all(|&g| g == 0.0), "an unused word gets none");
-        assert!(row(crate::text::PAD).iter().all(|&g| g == 0.0), "padding gets none");
+        assert!(row(crate::PAD).iter().all(|&g| g == 0.0), "padding gets none");
         let position = floats(encoder.position.grad(&grads).expect("position gradient"));
         assert!(position[..4 * 16].iter().any(|g| g.abs() > 0.0));
         assert!(position[4 * 16..].iter().all(|&g| g == 0.0), "positions past the longest caption get none");

@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Int, Tensor, TensorData, Tolerance};
 use burn_store::ModuleSnapshot;
-use m2dm_core::Error;
-use m2dm_core::text::tokenizer::{CLIP_CONTEXT, CLIP_END_ID, CLIP_START_ID};
-use m2dm_core::text::{
+use m2dm_text::Error;
+use m2dm_text::tokenizer::{CLIP_CONTEXT, CLIP_END_ID, CLIP_START_ID};
+use m2dm_text::{
     BertConfig, BertTextEncoder, ClipTextConfig, ClipTextEncoder, PretrainedText, TextEncoder, TextEncoderChoice,
     TextTokenizer,
 };
@@ -109,7 +109,7 @@ fn tokenizer_errors_name_the_file_and_the_caption() {
     assert!(err.to_string().contains("special tokens"), "{err}");
     let tokenizer = TextTokenizer::from_file(fixture("minilm/tokenizer.json"), 256, 0).unwrap();
     assert!(matches!(tokenizer.encode(&["walks", "  "]), Err(Error::EmptyCaption { index: 1 })));
-    assert!(matches!(tokenizer.encode(&[]), Err(Error::Invalid { .. })));
+    assert!(matches!(tokenizer.encode(&[]), Err(Error::Core(m2dm_core::Error::Invalid { .. }))));
 }
 
 #[test]
@@ -229,7 +229,7 @@ fn checkpoints_with_missing_or_misshapen_keys_are_errors_that_name_them() {
         config.init::<TestBackend>(&device).load_safetensors(&fixture("bert_tiny/model.safetensors")).unwrap_err();
     assert!(matches!(&err, Error::CheckpointMismatch { missing, .. } if missing.len() == 4 + 2 * 16 + 1), "{err}");
     let err = config.init::<TestBackend>(&device).load_safetensors(&fixture("clip_tiny/none.safetensors")).unwrap_err();
-    assert!(matches!(err, Error::Read { .. }), "{err:?}");
+    assert!(matches!(err, Error::Core(m2dm_core::Error::Read { .. })), "{err:?}");
     let err = config.init::<TestBackend>(&device).load_safetensors(&fixture("clip_tiny/config.json")).unwrap_err();
     assert!(matches!(err, Error::Checkpoint { .. }), "{err:?}");
 }
@@ -275,9 +275,12 @@ fn clip_encoder_with_the_real_tokenizer() {
     assert_eq!(encoder.encode(&[long.as_str()], &device).unwrap().tokens.dims(), [1, 77, 16]);
     // A model too small for the tokenizer is refused.
     let small = ClipTextConfig::tiny().with_vocab_size(1000).init::<TestBackend>(&device);
-    assert!(matches!(ClipTextEncoder::new(small, tokenizer.clone()), Err(Error::Invalid { .. })));
+    assert!(matches!(
+        ClipTextEncoder::new(small, tokenizer.clone()),
+        Err(Error::Core(m2dm_core::Error::Invalid { .. }))
+    ));
     let projected = ClipTextConfig::tiny().with_projection_dim(8).init::<TestBackend>(&device);
-    assert!(matches!(ClipTextEncoder::new(projected, tokenizer), Err(Error::Invalid { .. })));
+    assert!(matches!(ClipTextEncoder::new(projected, tokenizer), Err(Error::Core(m2dm_core::Error::Invalid { .. }))));
 }
 
 #[test]
@@ -292,7 +295,7 @@ fn bert_encoder_with_the_real_tokenizer() {
     assert!(norms.iter().all(|n| (n - 1.0).abs() < 1e-5), "{norms:?}");
     let too_long = TextTokenizer::from_file(fixture("minilm/tokenizer.json"), 256, 0).unwrap();
     let model = BertConfig::tiny().init::<TestBackend>(&device);
-    assert!(matches!(BertTextEncoder::new(model, too_long), Err(Error::Invalid { .. })));
+    assert!(matches!(BertTextEncoder::new(model, too_long), Err(Error::Core(m2dm_core::Error::Invalid { .. }))));
 }
 
 /// all-MiniLM-L6-v2 with its real weights against sentence-transformers' embeddings.

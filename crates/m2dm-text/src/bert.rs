@@ -132,7 +132,7 @@ impl BertConfig {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] / [`Error::Parse`] for the file, [`Error::Invalid`] for an activation other than `gelu`, a
+    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an activation other than `gelu`, a
     /// relative position embedding, or a config [`validate`](Self::validate) rejects.
     pub fn from_hf_config(path: &Path) -> Result<BertConfig> {
         let json: HfBertConfig = hf::read_json(path)?;
@@ -165,7 +165,7 @@ impl BertConfig {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] naming the field at fault.
+    /// [`m2dm_core::Error::Invalid`] naming the field at fault.
     pub fn validate(&self) -> Result<()> {
         let sizes = [
             ("vocab_size", self.vocab_size),
@@ -325,7 +325,7 @@ impl<B: Backend> BertModel<B> {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
+    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
     /// checkpoint keys that are missing or misshapen.
     pub fn load_safetensors(self, path: &Path) -> Result<BertModel<B>> {
         let map = self.key_table();
@@ -389,7 +389,7 @@ impl<B: Backend> BertTextEncoder<B> {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] when the tokeniser yields ids the model has no embedding for, or more ids than its
+    /// [`m2dm_core::Error::Invalid`] when the tokeniser yields ids the model has no embedding for, or more ids than its
     /// positions.
     pub fn new(model: BertModel<B>, tokenizer: TextTokenizer) -> Result<BertTextEncoder<B>> {
         if tokenizer.vocab_size() > model.vocab_size() {
@@ -418,7 +418,7 @@ impl<B: Backend> BertTextEncoder<B> {
     ///
     /// # Errors
     ///
-    /// What the config, weight and tokeniser loaders and [`new`](Self::new) report; [`Error::Invalid`] for a
+    /// What the config, weight and tokeniser loaders and [`new`](Self::new) report; [`m2dm_core::Error::Invalid`] for a
     /// pooling mode other than the mean.
     pub fn from_pretrained(dir: &Path, device: &B::Device) -> Result<BertTextEncoder<B>> {
         let mut config = BertConfig::from_hf_config(&dir.join("config.json"))?;

@@ -144,7 +144,7 @@ pub(crate) fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(
 ) -> Result<M> {
     if !path.is_file() {
         let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
-        return Err(Error::Read { path: path.to_path_buf(), source });
+        return Err(m2dm_core::Error::Read { path: path.to_path_buf(), source }.into());
     }
     let adapter = PyTorchToBurnAdapter.chain(CastFloats(<B::FloatElem as Element>::dtype()));
     let mut store = SafetensorsStore::from_file(path)
@@ -194,14 +194,15 @@ pub(crate) fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(
 ///
 /// # Errors
 ///
-/// [`Error::Read`] if it cannot be read, [`Error::Parse`] (with the line) if it is not the JSON expected.
+/// [`m2dm_core::Error::Read`] if it cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not the JSON expected.
 pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
-    serde_json::from_str(&text).map_err(|e| Error::Parse {
+    let text =
+        std::fs::read_to_string(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
+    Ok(serde_json::from_str(&text).map_err(|e| m2dm_core::Error::Parse {
         path: path.to_path_buf(),
         line: e.line(),
         problem: e.to_string(),
-    })
+    })?)
 }
 
 /// The checks every transformer config here shares: each of `sizes` at least 1, `heads` dividing `hidden_size`,
@@ -209,7 +210,7 @@ pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T
 ///
 /// # Errors
 ///
-/// [`Error::Invalid`] naming the field at fault.
+/// [`m2dm_core::Error::Invalid`] naming the field at fault.
 pub(crate) fn check_transformer_config(
     model: &str,
     sizes: &[(&str, usize)],
@@ -234,11 +235,13 @@ pub(crate) fn check_transformer_config(
     Ok(())
 }
 
-/// A config check's error for a config read from `path`: an [`Error::Invalid`] gets the file in front of the
+/// A config check's error for a config read from `path`: an [`m2dm_core::Error::Invalid`] gets the file in front of the
 /// field it names.
 pub(crate) fn in_config_file(path: &Path, error: Error) -> Error {
     match error {
-        Error::Invalid { what, problem } => Error::invalid(format!("{}: {what}", path.display()), problem),
+        Error::Core(m2dm_core::Error::Invalid { what, problem }) => {
+            Error::invalid(format!("{}: {what}", path.display()), problem)
+        }
         e => e,
     }
 }

@@ -132,12 +132,13 @@ impl TextTokenizer {
     ///
     /// # Errors
     ///
-    /// [`Error::Read`] if the file cannot be read, [`Error::Tokenizer`] if it is not a gzip file of at least
+    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`Error::Tokenizer`] if it is not a gzip file of at least
     /// 48 894 merges.
     pub fn clip_from_bpe(path: impl AsRef<Path>) -> Result<TextTokenizer> {
         let path = path.as_ref();
         let bad = |problem: String| Error::Tokenizer { path: path.to_path_buf(), problem, source: None };
-        let file = std::fs::File::open(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+        let file =
+            std::fs::File::open(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
         let mut text = String::new();
         flate2::read::GzDecoder::new(file)
             .read_to_string(&mut text)
@@ -254,7 +255,7 @@ impl TextTokenizer {
     ///
     /// # Errors
     ///
-    /// [`Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption that is empty after
+    /// [`m2dm_core::Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption that is empty after
     /// trimming, [`Error::Tokenizer`] if the library fails.
     pub fn encode(&self, texts: &[&str]) -> Result<TokenBatch> {
         if texts.is_empty() {
