@@ -20,7 +20,7 @@ use m2dm_vq::train::load_run;
 use serde_json::json;
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::load_split;
+use crate::cli::loading::load_split;
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]

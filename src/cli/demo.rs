@@ -39,6 +39,7 @@ use m2dm_pipeline::protocol::{EvalOptions, Report, evaluate, table};
 use crate::backend::{self, Backend};
 use crate::cli::generate::{GenerateArgs, write_samples};
 use crate::cli::priority::{StaticArgs, StaticMeasure, static_priority_file};
+use crate::cli::sampling::SamplingArgs;
 use crate::cli::side_by_side::{Job, run_side_by_side};
 use crate::progress::Bar;
 
@@ -521,6 +522,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         steps: Some(plan.eval_sampling_steps),
         guidance: 1.0,
         truncation: 1.0,
+        temperature: 1.0,
         generated: true,
         random_tokens: true,
         paraphrases: None,
@@ -539,10 +541,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             model: None,
             text: (*prompt).to_owned(),
             length: None,
-            steps: Some(plan.sample_steps),
-            guidance: 1.0,
-            truncation: 1.0,
-            temperature: 1.0,
+            sampling: SamplingArgs { steps: Some(plan.sample_steps), guidance: 1.0, truncation: 1.0, temperature: 1.0 },
             seed: plan.seed + i as u64,
             count: 1,
             out: samples.join(slug(prompt)),

@@ -9,6 +9,7 @@ use clap::Args;
 use m2dm_pipeline::protocol::{EvalOptions, evaluate, read_paraphrases};
 
 use crate::backend::{self, Backend};
+use crate::cli::sampling::SamplingArgs;
 use crate::progress::Bar;
 
 /// Arguments of `m2dm eval`.
@@ -46,15 +47,9 @@ pub struct EvalArgs {
     /// Score at most this many test items per replication (whole batches of 32), for quick CPU runs.
     #[arg(long)]
     pub max_items: Option<usize>,
-    /// Reverse diffusion steps (1..=T; fewer is faster). Default: all T.
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Classifier-free guidance scale (1: none).
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f32,
-    /// Keep the top-r probability mass of each prediction when sampling (1: all).
-    #[arg(long, default_value_t = 1.0)]
-    pub truncation: f32,
+    /// How to sample the generated rows.
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
     /// Score only the real and reconstruction rows (and `random_tokens` with --random-tokens).
     #[arg(long)]
     pub no_generated: bool,
@@ -107,9 +102,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         mm_times: args.mm_times,
         diversity_times: args.diversity_times,
         max_items: args.max_items,
-        steps: args.steps,
-        guidance: args.guidance,
-        truncation: args.truncation,
+        steps: args.sampling.steps,
+        guidance: args.sampling.guidance,
+        truncation: args.sampling.truncation,
+        temperature: args.sampling.temperature,
         generated: !args.no_generated,
         random_tokens: args.random_tokens,
         paraphrases: args.paraphrases.as_deref().map(read_paraphrases).transpose()?,

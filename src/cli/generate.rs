@@ -16,6 +16,7 @@ use m2dm_pipeline::{Generator, Motion, SampleConfig};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
+use crate::cli::sampling::SamplingArgs;
 use m2dm_motion_io::export::{bvh, render};
 
 /// Arguments of `m2dm generate`.
@@ -31,18 +32,9 @@ pub struct GenerateArgs {
     /// Length in frames (a multiple of the VQ-VAE's rate, 4); without it the model chooses.
     #[arg(long)]
     pub length: Option<usize>,
-    /// Reverse diffusion steps (1..=T; fewer is faster). Default: all T.
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Classifier-free guidance scale (1: none).
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f32,
-    /// Keep the top-r probability mass of each prediction (1: all).
-    #[arg(long, default_value_t = 1.0)]
-    pub truncation: f32,
-    /// Sampling temperature.
-    #[arg(long, default_value_t = 1.0)]
-    pub temperature: f32,
+    /// How to sample.
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
     /// Seed; sample i of --count uses seed + i.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -192,13 +184,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
 /// `args.out` (its checks are the caller's), each as soon as it is drawn, so an interrupt keeps what is done.
 /// Returns the seconds spent sampling.
 pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs) -> anyhow::Result<f64> {
-    let config = SampleConfig {
-        steps: args.steps,
-        guidance: args.guidance,
-        truncation: args.truncation,
-        temperature: args.temperature,
-        seed: args.seed,
-    };
+    let config = args.sampling.config(args.seed);
     let diffusion_steps = generator.diffusion_steps();
     config.validate(diffusion_steps)?;
     let model = generator.dir().display().to_string();
@@ -216,9 +202,9 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
             seed: config.seed,
             steps: config.steps.unwrap_or(diffusion_steps),
             diffusion_steps,
-            guidance: args.guidance,
-            truncation: args.truncation,
-            temperature: args.temperature,
+            guidance: args.sampling.guidance,
+            truncation: args.sampling.truncation,
+            temperature: args.sampling.temperature,
             length_frames: args.length,
             frames: motion.frames(),
             schedule: generator.schedule_name(),

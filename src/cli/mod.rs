@@ -10,15 +10,16 @@ pub mod data;
 pub mod demo;
 pub mod eval;
 pub mod generate;
+pub mod loading;
 pub mod metrics;
 pub mod motion;
 pub mod paths;
 pub mod priority;
+pub mod runs;
+pub mod sampling;
 pub mod side_by_side;
 pub mod tokenize;
 pub mod train;
-pub mod train_diffusion;
-pub mod train_evaluator;
 pub mod vq;
 
 /// m2dm: text to human motion with priority-centric discrete diffusion (M2DM, ICCV 2023).

@@ -23,8 +23,8 @@ use m2dm_vq::train::VqTrainConfig;
 use serde::Serialize;
 
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{RunInputs, resume_run, start_run};
-use crate::cli::train_diffusion::split_tokens;
+use crate::cli::loading::split_tokens;
+use crate::cli::runs::{RunArgs, RunInputs, data_inputs, resume_run, start_run, vq_run_inputs};
 use crate::progress::Bar;
 use m2dm_motion_io::plot::{Curve, curves_png, histogram_png};
 
@@ -93,25 +93,12 @@ pub struct DynamicArgs {
     /// The agent's run directory [default: OUT's stem + "-agent", next to OUT].
     #[arg(long)]
     pub run: Option<PathBuf>,
-    /// A JSON config of the agent (print a complete one with --print-config). Missing fields take the defaults,
-    /// except `policy`, which must be complete when given.
-    #[arg(long, conflicts_with = "resume")]
-    pub config: Option<PathBuf>,
-    /// Override the number of optimisation steps.
-    #[arg(long, conflicts_with = "resume")]
-    pub steps: Option<u64>,
-    /// Override the seed.
-    #[arg(long, conflicts_with = "resume")]
-    pub seed: Option<u64>,
-    /// Continue the agent's run from its last checkpoint, with its saved config (OUT is rewritten).
-    #[arg(long)]
-    pub resume: bool,
     /// Overwrite an existing output file.
     #[arg(long)]
     pub force: bool,
-    /// Print the config this command would use, as JSON, and exit.
-    #[arg(long)]
-    pub print_config: bool,
+    /// The flags of every training run (--config: the agent's; `policy` must be complete when given).
+    #[command(flatten)]
+    pub training: RunArgs,
 }
 
 /// Arguments of `m2dm priority plot`.
@@ -237,21 +224,7 @@ fn default_run_dir(out: &Path) -> PathBuf {
 }
 
 fn dynamic_config(args: &DynamicArgs, codebook_size: usize) -> anyhow::Result<DynamicConfig> {
-    let mut config: DynamicConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a valid dynamic priority config", path.display()))?
-        }
-        None => DynamicConfig::tiny(),
-    };
-    if let Some(steps) = args.steps {
-        config.steps = steps;
-    }
-    if let Some(seed) = args.seed {
-        config.seed = seed;
-    }
-    let config = config.for_codebook(codebook_size);
+    let config = args.training.config(DynamicConfig::tiny)?.for_codebook(codebook_size);
     config.validate().context("invalid dynamic priority config")?;
     Ok(config)
 }
@@ -268,10 +241,10 @@ struct DynamicReport {
 fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
     let k = codebook_size(&args.vq)?;
     let run_dir = args.run.clone().unwrap_or_else(|| default_run_dir(&args.out));
-    let mut inputs = crate::cli::train::data_inputs(&args.data)?;
-    inputs.extend(crate::cli::train::vq_run_inputs(&args.vq)?);
+    let mut inputs = data_inputs(&args.data)?;
+    inputs.extend(vq_run_inputs(&args.vq)?);
     let inputs = RunInputs { kind: "priority-dynamic", what: "a masking-agent run", inputs };
-    let (config, run) = if args.resume {
+    let (config, run) = if args.training.resume {
         let run = resume_run(&run_dir, &inputs)?;
         let config: DynamicConfig =
             run.config().with_context(|| format!("{} is not a dynamic priority run", run_dir.display()))?;
@@ -285,7 +258,7 @@ fn run_dynamic(args: DynamicArgs) -> anyhow::Result<ExitCode> {
         (config, run)
     } else {
         let config = dynamic_config(&args, k)?;
-        if args.print_config {
+        if args.training.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(ExitCode::SUCCESS);
         }

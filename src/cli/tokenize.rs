@@ -9,7 +9,7 @@ use m2dm_core::tokens::token_path;
 use m2dm_vq::train::{load_run, tokenize};
 
 use crate::backend::{self, Backend};
-use crate::cli::train::load_split;
+use crate::cli::loading::load_split;
 
 /// Arguments of `m2dm tokenize`.
 #[derive(Debug, Args)]

@@ -12,7 +12,7 @@ use m2dm_vq::train::{load_run, reconstruct, tokenize};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::train::load_split;
+use crate::cli::loading::load_split;
 use m2dm_motion_io::plot::usage_histogram_png;
 
 /// VQ-VAE commands.

@@ -64,6 +64,8 @@ pub struct EvalOptions {
     pub guidance: f32,
     /// Top-r truncation of each prediction.
     pub truncation: f32,
+    /// Sampling temperature.
+    pub temperature: f32,
     /// Score the generated rows.
     pub generated: bool,
     /// Score the `random_tokens` row.
@@ -87,6 +89,7 @@ impl Default for EvalOptions {
             steps: None,
             guidance: 1.0,
             truncation: 1.0,
+            temperature: 1.0,
             generated: true,
             random_tokens: false,
             paraphrases: None,
@@ -188,6 +191,8 @@ pub struct Settings {
     pub guidance: f32,
     /// Top-r truncation.
     pub truncation: f32,
+    /// Sampling temperature.
+    pub temperature: f32,
     /// How generated lengths are chosen.
     pub lengths: String,
     /// Seed.
@@ -381,8 +386,8 @@ pub fn evaluate<B: Backend>(
         steps: options.steps,
         guidance: options.guidance,
         truncation: options.truncation,
+        temperature: options.temperature,
         seed: options.seed,
-        ..SampleConfig::default()
     };
     for ((_, path), g) in runs.iter().zip(&generators) {
         sample_config
@@ -560,6 +565,7 @@ pub fn evaluate<B: Backend>(
             diffusion_steps,
             guidance: options.guidance,
             truncation: options.truncation,
+            temperature: options.temperature,
             lengths: format!("the test motions' (frames / {rate} tokens)"),
             seed: options.seed,
             paraphrased: options.paraphrases.is_some(),

@@ -12,7 +12,8 @@ use m2dm_core::dataset::Split;
 use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
 
 use crate::backend::{self, TrainBackend};
-use crate::cli::train::{RunInputs, data_inputs, load_split, open_run, print_summary};
+use crate::cli::loading::load_split;
+use crate::cli::runs::{RunArgs, RunInputs, data_inputs, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Evaluator sizes.
@@ -33,9 +34,6 @@ pub struct TrainEvaluatorArgs {
     /// Evaluator directory: config.json, words.json, Mean.npy/Std.npy, log.jsonl, checkpoints, model.mpk.
     #[arg(long)]
     pub out: PathBuf,
-    /// A JSON training config (print a complete one with --print-config).
-    #[arg(long, conflicts_with = "resume")]
-    pub config: Option<PathBuf>,
     /// Preset used when no --config is given.
     #[arg(long, value_enum, default_value = "small", conflicts_with = "resume")]
     pub preset: EvaluatorPreset,
@@ -46,44 +44,22 @@ pub struct TrainEvaluatorArgs {
     /// sets the word width to theirs.
     #[arg(long, conflicts_with = "resume")]
     pub glove: Option<PathBuf>,
-    /// Override the number of optimisation steps.
-    #[arg(long, conflicts_with = "resume")]
-    pub steps: Option<u64>,
-    /// Override the seed.
-    #[arg(long, conflicts_with = "resume")]
-    pub seed: Option<u64>,
-    /// Continue the run in --out from its last checkpoint, with its saved config.
-    #[arg(long)]
-    pub resume: bool,
-    /// Print the config this command would use, as JSON, and exit.
-    #[arg(long)]
-    pub print_config: bool,
+    /// The flags of every training run.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn config(args: &TrainEvaluatorArgs) -> anyhow::Result<EvaluatorTrainConfig> {
-    let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a valid evaluator training config", path.display()))?
-        }
-        None => match args.preset {
-            EvaluatorPreset::Small => EvaluatorTrainConfig::small(args.kind),
-            EvaluatorPreset::Paper => EvaluatorTrainConfig::paper(args.kind),
-        },
-    };
+    let mut config = args.run.config(|| match args.preset {
+        EvaluatorPreset::Small => EvaluatorTrainConfig::small(args.kind),
+        EvaluatorPreset::Paper => EvaluatorTrainConfig::paper(args.kind),
+    })?;
     if let Some(dir) = &args.glove {
         let (_, _, width) =
             m2dm_eval::evaluator::import::read_glove(&dir.join("our_vab_data.npy"), &dir.join("our_vab_idx.pkl"))
                 .context("cannot read the GloVe files")?;
         config.model.dim_word = width;
         config.word_vectors = WordVectors::Glove { dir: dir.clone() };
-    }
-    if let Some(steps) = args.steps {
-        config.steps = steps;
-    }
-    if let Some(seed) = args.seed {
-        config.seed = seed;
     }
     config.validate().context("invalid evaluator training config")?;
     Ok(config)
@@ -97,7 +73,7 @@ pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
 /// `m2dm train evaluator` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<serde_json::Value> {
     let inputs = || Ok(RunInputs { kind: "evaluator", what: "an evaluator run", inputs: data_inputs(&args.data)? });
-    let opened = open_run::<EvaluatorTrainConfig>(&args.out, args.resume, args.print_config, inputs, || config(args))?;
+    let opened = open_run::<EvaluatorTrainConfig>(&args.out, &args.run, inputs, || config(args))?;
     let Some((config, run)) = opened else { return Ok(serde_json::Value::Null) };
     let train_data = load_split(&args.data, config.dataset, Split::Train)?;
     let val_data = load_split(&args.data, config.dataset, Split::Val)?;

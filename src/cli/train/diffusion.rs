@@ -4,20 +4,20 @@
 //! `RUN/vq/`, so `m2dm generate --model RUN` needs nothing else, except a pretrained text encoder
 //! (`--text-encoder clip:DIR|minilm:DIR`), which stays where it is: the run records its absolute path.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
 use m2dm_core::dataset::Split;
 use m2dm_core::run::RunDir;
-use m2dm_core::tokens::{TokenFile, token_path};
-use m2dm_diffusion::data::TokenDataset;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
 use m2dm_text::TextEncoderChoice;
 
+use super::Preset;
 use crate::backend::{self, Backend, TrainBackend};
-use crate::cli::train::{Preset, RunInputs, data_inputs, print_summary, resume_run, start_run, vq_run_inputs};
+use crate::cli::loading::{split_tokens, token_dataset};
+use crate::cli::runs::{RunArgs, RunInputs, data_inputs, print_summary, resume_run, start_run, vq_run_inputs};
 use crate::progress::Bar;
 
 /// Arguments of `m2dm train diffusion`.
@@ -35,9 +35,6 @@ pub struct TrainDiffusionArgs {
     /// Run directory: config.json, vocabulary.json, log.jsonl, checkpoints, model.mpk, and a copy of the VQ-VAE.
     #[arg(long)]
     pub out: PathBuf,
-    /// A JSON training config (print a complete one with --print-config). Missing fields take the tiny preset's.
-    #[arg(long, conflicts_with = "resume")]
-    pub config: Option<PathBuf>,
     /// The text encoder: builtin (a word encoder trained with the denoiser), clip:DIR (CLIP's text tower, as the
     /// paper) or minilm:DIR (a sentence-transformers BERT such as all-MiniLM-L6-v2), from a HuggingFace-format
     /// directory. Pretrained encoders are frozen; each caption is encoded once before training. Default: the
@@ -47,60 +44,16 @@ pub struct TrainDiffusionArgs {
     /// Preset used when no --config is given.
     #[arg(long, value_enum, default_value = "tiny", conflicts_with = "resume")]
     pub preset: Preset,
-    /// Override the number of optimisation steps.
-    #[arg(long, conflicts_with = "resume")]
-    pub steps: Option<u64>,
-    /// Override the seed.
-    #[arg(long, conflicts_with = "resume")]
-    pub seed: Option<u64>,
-    /// Continue the run in --out from its last checkpoint, with its saved config.
-    #[arg(long)]
-    pub resume: bool,
-    /// Print the config this command would use, as JSON, and exit.
-    #[arg(long)]
-    pub print_config: bool,
-}
-
-/// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
-pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
-    let tokens = m2dm_pipeline::data::split_tokens::<Backend>(vq_run, data, split, &backend::device())?;
-    if tokens.tokenised {
-        eprintln!(
-            "tokenised the {split} split: {} items -> {}",
-            tokens.file.items.len(),
-            token_path(vq_run, split.name()).display()
-        );
-    }
-    Ok(tokens.file)
-}
-
-fn token_dataset(file: &TokenFile, codebook_size: usize) -> anyhow::Result<TokenDataset> {
-    let (data, skipped) = m2dm_pipeline::data::token_dataset(file, codebook_size)?;
-    if skipped > 0 {
-        eprintln!("warning: {skipped} {} item(s) without a caption are left out", file.header.split);
-    }
-    Ok(data)
+    /// The flags of every training run.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig> {
-    let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a valid diffusion training config", path.display()))?
-        }
-        None => match args.preset {
-            Preset::Tiny => DiffusionTrainConfig::tiny(),
-            Preset::Paper => DiffusionTrainConfig::paper(),
-        },
-    };
-    if let Some(steps) = args.steps {
-        config.steps = steps;
-    }
-    if let Some(seed) = args.seed {
-        config.seed = seed;
-    }
-    Ok(config)
+    args.run.config(|| match args.preset {
+        Preset::Tiny => DiffusionTrainConfig::tiny(),
+        Preset::Paper => DiffusionTrainConfig::paper(),
+    })
 }
 
 /// Run `m2dm train diffusion`.
@@ -123,7 +76,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
     let mut inputs = data_inputs(&args.data)?;
     inputs.extend(vq_run_inputs(&args.vq)?);
     let inputs = RunInputs { kind: "diffusion", what: "a diffusion run", inputs };
-    let (config, run, text, priorities) = if args.resume {
+    let (config, run, text, priorities) = if args.run.resume {
         let run = resume_run(&args.out, &inputs)?;
         let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
@@ -149,7 +102,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             }
         };
         config.validate().context("invalid diffusion training config")?;
-        if args.print_config {
+        if args.run.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);
         }
