@@ -158,7 +158,7 @@ fn malformed_files_name_the_file_and_line() {
     assert!(e.contains("no MOTION section"), "{e}");
     // From the file: the error names it.
     let e = import_file(Path::new("tests/fixtures/bvh/missing.bvh"), None).unwrap_err();
-    assert!(matches!(e, Error::Read { .. }) && e.to_string().contains("missing.bvh"), "{e}");
+    assert!(matches!(e, Error::Core(m2dm_core::Error::Read { .. })) && e.to_string().contains("missing.bvh"), "{e}");
 }
 
 #[test]

@@ -10,6 +10,7 @@ use m2dm_pipeline::protocol::{EvalOptions, evaluate, read_paraphrases};
 
 use crate::backend::{self, Backend};
 use crate::cli::sampling::SamplingArgs;
+use crate::cli::values::positive;
 use crate::progress::Bar;
 
 /// Arguments of `m2dm eval`.
@@ -63,14 +64,6 @@ pub struct EvalArgs {
     /// Seed of the crops, captions, sampling and metric draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-}
-
-fn positive(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(n) => Ok(n),
-        Err(e) => Err(e.to_string()),
-    }
 }
 
 /// Row names for the runs of `m2dm eval`: the given ones, else `generated` for one run and directory names for

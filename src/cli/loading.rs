@@ -20,6 +20,26 @@ pub fn load_split(dir: &Path, kind: DatasetKind, split: Split) -> anyhow::Result
     Ok(data)
 }
 
+/// The train and validation splits of the dataset in `dir` for training `what` ("the VQ-VAE") into the run `out`,
+/// saying on stderr what it trains on.
+pub(crate) fn training_splits(
+    dir: &Path,
+    kind: DatasetKind,
+    what: &str,
+    out: &Path,
+) -> anyhow::Result<(MotionDataset, MotionDataset)> {
+    let train = load_split(dir, kind, Split::Train)?;
+    let val = load_split(dir, kind, Split::Val)?;
+    eprintln!(
+        "training {what} on {} items ({} validation) with the {} backend; run: {}",
+        train.len(),
+        val.len(),
+        backend::NAME,
+        out.display()
+    );
+    Ok((train, val))
+}
+
 /// The tokens of `split`, tokenising the dataset with the VQ-VAE first when the file is missing.
 pub(crate) fn split_tokens(vq_run: &Path, data: &Path, split: Split) -> anyhow::Result<TokenFile> {
     let tokens = m2dm_pipeline::data::split_tokens::<Backend>(vq_run, data, split, &backend::device())?;

@@ -13,6 +13,8 @@ use m2dm_eval::{
     metric_rng_stream, multimodality,
 };
 
+use crate::cli::values::positive;
+
 /// Random streams of `--seed`, one per sampled metric, so that each depends only on the seed and its own input.
 const STREAM_DIVERSITY: u64 = 0;
 const STREAM_DIVERSITY_GT: u64 = 1;
@@ -51,14 +53,6 @@ pub struct MetricsArgs {
     /// Seed of the pair sampling (ChaCha8; Diversity, Diversity of `--gt` and MModality draw from streams 0, 1, 2).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-}
-
-fn positive(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(n) => Ok(n),
-        Err(e) => Err(e.to_string()),
-    }
 }
 
 /// A finite float32 array of rank `rank` and non-zero width read from `path`; `arg` names the option and `shape`

@@ -20,6 +20,7 @@ pub mod sampling;
 pub mod side_by_side;
 pub mod tokenize;
 pub mod train;
+pub mod values;
 pub mod vq;
 
 /// m2dm: text to human motion with priority-centric discrete diffusion (M2DM, ICCV 2023).

@@ -1,5 +1,5 @@
-//! The error type of motion I/O: importers, exporters and plots. Each variant names the file (and line), the
-//! map, the skeleton or the value at fault.
+//! The error type of motion I/O: importers, exporters and plots. What is particular to them (joint maps,
+//! skeletons, images) has its own variant; files, lines and values at fault are m2dm-core's errors.
 
 use std::path::PathBuf;
 
@@ -10,25 +10,6 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
-    /// A file could not be read.
-    #[error("cannot read {}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A BVH (or captions) file is malformed.
-    #[error("{}:{line}: {problem}", path.display())]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// What is wrong.
-        problem: String,
-    },
     /// A joint map file is not valid TOML of the map format.
     #[error("cannot parse the joint map {}", path.display())]
     MapFile {
@@ -61,14 +42,6 @@ pub enum Error {
         /// A map file to start from.
         template: String,
     },
-    /// An input or option is out of its valid range.
-    #[error("{what}: {problem}")]
-    Invalid {
-        /// What was invalid (an option, the input motion, a file).
-        what: String,
-        /// Why.
-        problem: String,
-    },
     /// The joints are not of a skeleton an exporter supports.
     #[error("{exporter} needs {expected}, got {found} joints per frame{hint}")]
     Skeleton {
@@ -87,14 +60,15 @@ pub enum Error {
     /// An image could not be made or encoded.
     #[error("{0}")]
     Image(String),
-    /// Feature extraction or writing failed (the error names the file or array).
+    /// A file could not be read, parsed or written, or a value is out of range (m2dm-core's errors, which name the
+    /// file and line, the array or the value).
     #[error(transparent)]
     Core(#[from] m2dm_core::Error),
 }
 
 impl Error {
-    /// Shorthand for [`Error::Invalid`].
+    /// An input or option out of its valid range: m2dm-core's [`Error::Invalid`](m2dm_core::Error::Invalid).
     pub fn invalid(what: impl Into<String>, problem: impl Into<String>) -> Error {
-        Error::Invalid { what: what.into(), problem: problem.into() }
+        Error::Core(m2dm_core::Error::invalid(what, problem))
     }
 }

@@ -5,7 +5,7 @@ use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
 use crate::error::{Error, Result};
 
-/// Fails with an [`Error::Invalid`] of the plot unless `holds`.
+/// Fails with an [`m2dm_core::Error::Invalid`] of the plot unless `holds`.
 fn ensure(holds: bool, problem: impl FnOnce() -> String) -> Result<()> {
     if holds { Ok(()) } else { Err(Error::invalid("plot", problem())) }
 }

@@ -8,11 +8,10 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use m2dm_core::DatasetKind;
-use m2dm_core::dataset::Split;
 use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
 
 use crate::backend::{self, TrainBackend};
-use crate::cli::loading::load_split;
+use crate::cli::loading::training_splits;
 use crate::cli::runs::{RunArgs, RunInputs, data_inputs, open_run, print_summary};
 use crate::progress::Bar;
 
@@ -75,15 +74,7 @@ pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<s
     let inputs = || Ok(RunInputs { kind: "evaluator", what: "an evaluator run", inputs: data_inputs(&args.data)? });
     let opened = open_run::<EvaluatorTrainConfig>(&args.out, &args.run, inputs, || config(args))?;
     let Some((config, run)) = opened else { return Ok(serde_json::Value::Null) };
-    let train_data = load_split(&args.data, config.dataset, Split::Train)?;
-    let val_data = load_split(&args.data, config.dataset, Split::Val)?;
-    eprintln!(
-        "training the evaluator on {} items ({} validation) with the {} backend; run: {}",
-        train_data.len(),
-        val_data.len(),
-        backend::NAME,
-        args.out.display()
-    );
+    let (train_data, val_data) = training_splits(&args.data, config.dataset, "the evaluator", &args.out)?;
     let device = backend::device();
     let summary = train::<TrainBackend>(&config, &run, &train_data, &val_data, &device, &mut Bar::new(), None)?;
     let v = summary.validation;

@@ -6,12 +6,11 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use m2dm_core::DatasetKind;
-use m2dm_core::dataset::Split;
 use m2dm_vq::train::{VqTrainConfig, train};
 
 use super::Preset;
 use crate::backend::{self, TrainBackend};
-use crate::cli::loading::load_split;
+use crate::cli::loading::training_splits;
 use crate::cli::runs::{RunArgs, RunInputs, data_inputs, open_run, print_summary};
 use crate::progress::Bar;
 
@@ -60,15 +59,7 @@ pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Val
     let Some((config, run)) = open_run::<VqTrainConfig>(&args.out, &args.run, inputs, || vq_config(args))? else {
         return Ok(serde_json::Value::Null);
     };
-    let train_data = load_split(&args.data, config.dataset, Split::Train)?;
-    let val_data = load_split(&args.data, config.dataset, Split::Val)?;
-    eprintln!(
-        "training the VQ-VAE on {} items ({} validation) with the {} backend; run: {}",
-        train_data.len(),
-        val_data.len(),
-        backend::NAME,
-        args.out.display()
-    );
+    let (train_data, val_data) = training_splits(&args.data, config.dataset, "the VQ-VAE", &args.out)?;
     let device = backend::device();
     let summary = train::<TrainBackend>(&config, &run, &train_data, &val_data, &device, &mut Bar::new(), None)?;
     let v = summary.validation;

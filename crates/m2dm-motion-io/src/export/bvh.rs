@@ -326,7 +326,7 @@ fn num(s: &mut String, v: f64, decimals: usize) {
 ///
 /// # Errors
 /// [`Error::Skeleton`] unless the joints have the 22 joints of the t2m skeleton (KIT-ML motions
-/// are refused: KIT has no target skeleton here); [`Error::Invalid`] for an empty motion, a
+/// are refused: KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion, a
 /// non-finite position or a frame rate that is not positive.
 pub fn to_bvh_string(joints: &Joints, options: &BvhOptions) -> Result<String> {
     let skel = Skeleton::t2m();

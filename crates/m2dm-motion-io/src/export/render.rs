@@ -537,7 +537,7 @@ fn grid_step(height: f64) -> f64 {
 /// Encode the motion as an animated GIF in memory.
 ///
 /// # Errors
-/// [`Error::Skeleton`] unless the joints are t2m (22) or KIT-ML (21); [`Error::Invalid`] for an
+/// [`Error::Skeleton`] unless the joints are t2m (22) or KIT-ML (21); [`m2dm_core::Error::Invalid`] for an
 /// empty motion, non-finite positions or an option out of range ([`RenderOptions::validate`]).
 pub fn encode_gif(joints: &Joints, options: &RenderOptions) -> Result<Vec<u8>> {
     let skeleton = skeleton_of(joints).ok_or(Error::Skeleton {

@@ -23,7 +23,7 @@
 //! `PARENT.end` (`PARENT.end2`, ... for a second one), so joint maps can name it (the toes of many
 //! skeletons are the end sites of their feet).
 //!
-//! Every malformed file is an [`Error::Parse`] naming the file and the line: a missing `MOTION`
+//! Every malformed file is an [`m2dm_core::Error::Parse`] naming the file and the line: a missing `MOTION`
 //! section, a frame line with the wrong number of values, a value that is not a number or not
 //! finite, fewer (or more) frame lines than `Frames:` declares, no frames, a `Frame Time` that
 //! is not positive.
@@ -150,7 +150,7 @@ struct Tokens<'a> {
 
 impl<'a> Tokens<'a> {
     fn err(&self, line: usize, problem: impl Into<String>) -> Error {
-        Error::Parse { path: self.path.to_path_buf(), line, problem: problem.into() }
+        m2dm_core::Error::Parse { path: self.path.to_path_buf(), line, problem: problem.into() }.into()
     }
 
     fn next(&mut self, what: &str) -> Result<(&'a str, usize)> {
@@ -199,9 +199,10 @@ impl Bvh {
     /// Read and parse a BVH file.
     ///
     /// # Errors
-    /// [`Error::Read`] if the file cannot be read, [`Error::Parse`] (file and line) if it is malformed.
+    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (file and line) if it is malformed.
     pub fn read(path: &Path) -> Result<Bvh> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+        let bytes =
+            std::fs::read(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
         let text = String::from_utf8_lossy(&bytes);
         Bvh::parse(&text, path)
     }
@@ -209,10 +210,10 @@ impl Bvh {
     /// Parse BVH text; `path` names the file in errors.
     ///
     /// # Errors
-    /// [`Error::Parse`] with the line at fault (see the [module documentation](self)).
+    /// [`m2dm_core::Error::Parse`] with the line at fault (see the [module documentation](self)).
     pub fn parse(text: &str, path: &Path) -> Result<Bvh> {
         let lines: Vec<&str> = text.lines().collect();
-        let err = |line: usize, problem: String| Error::Parse { path: path.to_path_buf(), line, problem };
+        let err = |line: usize, problem: String| m2dm_core::Error::Parse { path: path.to_path_buf(), line, problem };
         let motion_line = lines.iter().position(|l| l.trim().eq_ignore_ascii_case("MOTION")).ok_or_else(|| {
             err(lines.len().max(1), "no MOTION section: the file has a hierarchy but no motion".into())
         })?;
@@ -226,7 +227,7 @@ impl Bvh {
         tokens.expect("HIERARCHY")?;
         let (root, line) = tokens.next("`ROOT`")?;
         if !root.eq_ignore_ascii_case("ROOT") {
-            return Err(err(line, format!("expected `ROOT`, found `{root}`")));
+            return Err(err(line, format!("expected `ROOT`, found `{root}`")).into());
         }
         let mut joints = Vec::new();
         let mut channels = 0;
@@ -237,10 +238,10 @@ impl Bvh {
             } else {
                 format!("unexpected `{t}` after the root joint's closing brace")
             };
-            return Err(err(line, problem));
+            return Err(err(line, problem).into());
         }
         if channels == 0 {
-            return Err(err(1, "the hierarchy declares no channels, so there is no motion".into()));
+            return Err(err(1, "the hierarchy declares no channels, so there is no motion".into()).into());
         }
 
         // Motion section: `Frames:` and `Frame Time:`, then one line per frame.
@@ -252,7 +253,7 @@ impl Bvh {
             // Bytes, not a `str` slice: the key's length need not fall on a character boundary of the line.
             match t.get(..key.len()) {
                 Some(head) if head.eq_ignore_ascii_case(key) => Ok((t[key.len()..].trim().to_owned(), i + 1)),
-                _ => Err(err(i + 1, format!("expected `{key} ...`, found `{t}`"))),
+                _ => Err(err(i + 1, format!("expected `{key} ...`, found `{t}`")).into()),
             }
         };
         let (frames_text, frames_line) = header(&mut rest, "Frames:")?;
@@ -260,7 +261,7 @@ impl Bvh {
             .parse()
             .map_err(|_| err(frames_line, format!("`Frames: {frames_text}` is not a whole number of frames")))?;
         if frames == 0 {
-            return Err(err(frames_line, "the file has no frames (`Frames: 0`)".into()));
+            return Err(err(frames_line, "the file has no frames (`Frames: 0`)".into()).into());
         }
         let (time_text, time_line) = header(&mut rest, "Frame Time:")?;
         let frame_time = parse_number(&time_text)
@@ -278,7 +279,8 @@ impl Bvh {
                 return Err(err(
                     line,
                     format!("more frame lines than the {frames} that `Frames:` (line {frames_line}) declares"),
-                ));
+                )
+                .into());
             }
             let start = values.len();
             for (k, t) in l.split_whitespace().enumerate() {
@@ -287,7 +289,7 @@ impl Bvh {
                     _ => {
                         let what = channel_name(&joints, k).unwrap_or_else(|| format!("value {}", k + 1));
                         let problem = if t.parse::<f64>().is_ok() { "is not finite" } else { "is not a number" };
-                        return Err(err(line, format!("frame {found}, {what}: `{t}` {problem}")));
+                        return Err(err(line, format!("frame {found}, {what}: `{t}` {problem}")).into());
                     }
                 }
             }
@@ -296,7 +298,8 @@ impl Bvh {
                 return Err(err(
                     line,
                     format!("frame {found} has {n} values, but the hierarchy declares {channels} channels"),
-                ));
+                )
+                .into());
             }
             last = line;
         }
@@ -306,7 +309,7 @@ impl Bvh {
                 format!(
                     "truncated: `Frames:` (line {frames_line}) declares {frames} frames, but the file ends after {found}"
                 ),
-            ));
+            ).into());
         }
         // Checked once the frames are known to be there, so a false `Frames:` is reported as what it is.
         let duration = (frames - 1) as f64 * frame_time;
@@ -317,7 +320,8 @@ impl Bvh {
                     "{frames} frames of {frame_time} s last {duration:.0} s; m2dm imports clips of at most \
                      {MAX_DURATION_S} s (is `Frame Time` in seconds?)"
                 ),
-            ));
+            )
+            .into());
         }
 
         Ok(Bvh { path: path.to_path_buf(), joints, frame_time, channels, values })

@@ -111,19 +111,19 @@ pub struct DatasetReport {
 /// Parse `train,val,test` proportions such as `0.8,0.1,0.1` (or `8,1,1`).
 ///
 /// # Errors
-/// [`Error::Invalid`] unless there are three positive finite numbers.
+/// [`m2dm_core::Error::Invalid`] unless there are three positive finite numbers.
 pub fn parse_split(s: &str) -> Result<[f64; 3]> {
-    let bad = |problem: &str| Error::Invalid { what: format!("split `{s}`"), problem: problem.to_owned() };
+    let bad = |problem: &str| m2dm_core::Error::Invalid { what: format!("split `{s}`"), problem: problem.to_owned() };
     let parts: Vec<f64> = s
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<std::result::Result<_, _>>()
         .map_err(|_| bad("expected three comma-separated numbers, train,val,test (e.g. 0.8,0.1,0.1)"))?;
     let [a, b, c] = parts[..] else {
-        return Err(bad("expected three comma-separated numbers, train,val,test (e.g. 0.8,0.1,0.1)"));
+        return Err(bad("expected three comma-separated numbers, train,val,test (e.g. 0.8,0.1,0.1)").into());
     };
     if [a, b, c].iter().any(|v| !v.is_finite() || *v <= 0.0) {
-        return Err(bad("every proportion must be positive: each split needs at least one clip"));
+        return Err(bad("every proportion must be positive: each split needs at least one clip").into());
     }
     let sum = a + b + c;
     Ok([a / sum, b / sum, c / sum])
@@ -132,14 +132,14 @@ pub fn parse_split(s: &str) -> Result<[f64; 3]> {
 /// Every `.bvh` file under `dir`, sorted.
 ///
 /// # Errors
-/// [`Error::Read`] for a folder that cannot be listed.
+/// [`m2dm_core::Error::Read`] for a folder that cannot be listed.
 pub fn find_bvh_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut found = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|source| Error::Read { path: d.clone(), source })?;
+        let entries = std::fs::read_dir(&d).map_err(|source| m2dm_core::Error::Read { path: d.clone(), source })?;
         for entry in entries {
-            let path = entry.map_err(|source| Error::Read { path: d.clone(), source })?.path();
+            let path = entry.map_err(|source| m2dm_core::Error::Read { path: d.clone(), source })?.path();
             if path.is_dir() {
                 stack.push(path);
             } else if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")) {
@@ -194,13 +194,14 @@ pub fn caption_line(caption: &str) -> std::result::Result<String, String> {
 
 /// Caption lines of a text file, one caption a line (blank lines skipped).
 fn read_caption_lines(path: &Path) -> Result<Vec<String>> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
     let mut lines = Vec::new();
     for (i, l) in text.lines().enumerate() {
         if l.trim().is_empty() {
             continue;
         }
-        lines.push(caption_line(l).map_err(|problem| Error::Parse {
+        lines.push(caption_line(l).map_err(|problem| m2dm_core::Error::Parse {
             path: path.to_path_buf(),
             line: i + 1,
             problem,
@@ -211,13 +212,14 @@ fn read_caption_lines(path: &Path) -> Result<Vec<String>> {
 
 /// The captions of a `STEM<TAB>caption` file, by stem.
 fn read_captions_file(path: &Path) -> Result<BTreeMap<String, Vec<String>>> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
     let mut out: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for (i, l) in text.lines().enumerate() {
         if l.trim().is_empty() || l.trim_start().starts_with('#') {
             continue;
         }
-        let err = |problem: String| Error::Parse { path: path.to_path_buf(), line: i + 1, problem };
+        let err = |problem: String| m2dm_core::Error::Parse { path: path.to_path_buf(), line: i + 1, problem };
         let (stem, caption) =
             l.split_once('\t').ok_or_else(|| err("expected `STEM<TAB>caption` (no tab on the line)".into()))?;
         let stem = stem.trim();
@@ -237,16 +239,17 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 /// Files in `out` of the same names are replaced, others are left alone.
 ///
 /// # Errors
-/// [`Error::Invalid`] for fewer than three files, duplicate ids or clips without captions;
-/// [`Error::Parse`] for a bad caption line; any error of importing a file, naming it.
+/// [`m2dm_core::Error::Invalid`] for fewer than three files, duplicate ids or clips without captions;
+/// [`m2dm_core::Error::Parse`] for a bad caption line; any error of importing a file, naming it.
 pub fn write_dataset(bvh_dir: &Path, out: &Path, options: &DatasetOptions) -> Result<DatasetReport> {
     let files = find_bvh_files(bvh_dir)?;
-    let invalid = |what: String, problem: String| Error::Invalid { what, problem };
+    let invalid = |what: String, problem: String| m2dm_core::Error::Invalid { what, problem };
     if files.len() < 3 {
         return Err(invalid(
             bvh_dir.display().to_string(),
             format!("{} .bvh file(s); a dataset needs at least 3 (one clip per split)", files.len()),
-        ));
+        )
+        .into());
     }
     let ids: Vec<String> = files.iter().map(|f| clip_id(f)).collect();
     let mut first: BTreeMap<&str, &Path> = BTreeMap::new();
@@ -255,7 +258,8 @@ pub fn write_dataset(bvh_dir: &Path, out: &Path, options: &DatasetOptions) -> Re
             return Err(invalid(
                 f.display().to_string(),
                 format!("clip id `{id}` is also the id of {} (ids are file stems)", other.display()),
-            ));
+            )
+            .into());
         }
     }
 
@@ -291,7 +295,8 @@ pub fn write_dataset(bvh_dir: &Path, out: &Path, options: &DatasetOptions) -> Re
         return Err(invalid(
             format!("captions ({expected})"),
             format!("{} clip(s) have none: {}", uncaptioned.len(), uncaptioned.join(", ")),
-        ));
+        )
+        .into());
     }
 
     let layout = MotionLayout::HUMANML3D;

@@ -302,9 +302,10 @@ impl JointMap {
     /// Read a map file.
     ///
     /// # Errors
-    /// [`Error::Read`], and those of [`JointMap::from_toml`].
+    /// [`m2dm_core::Error::Read`], and those of [`JointMap::from_toml`].
     pub fn read(path: &Path) -> Result<JointMap> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
         JointMap::from_toml(&text, path)
     }
 

@@ -61,7 +61,7 @@ pub struct Imported {
 ///
 /// # Errors
 /// [`Error::UnknownSkeleton`] without a map when no built-in one fits, [`Error::Map`] when the map
-/// does not fit the file, [`Error::Invalid`] for a clip shorter than two frames at 20 fps.
+/// does not fit the file, [`m2dm_core::Error::Invalid`] for a clip shorter than two frames at 20 fps.
 pub fn import(bvh: &Bvh, map: Option<&JointMap>) -> Result<Imported> {
     let detected;
     let map = match map {
@@ -74,7 +74,7 @@ pub fn import(bvh: &Bvh, map: Option<&JointMap>) -> Result<Imported> {
     let mapper = Mapper::new(map, bvh)?;
     let frames = resampled_frames(bvh.frames(), bvh.frame_time, FPS);
     if frames < 2 {
-        return Err(Error::Invalid {
+        return Err(m2dm_core::Error::Invalid {
             what: bvh.path.display().to_string(),
             problem: format!(
                 "{} frame(s) at {:.3} fps last {:.3} s; features need at least 2 frames at 20 fps (0.05 s)",
@@ -82,13 +82,14 @@ pub fn import(bvh: &Bvh, map: Option<&JointMap>) -> Result<Imported> {
                 bvh.fps(),
                 bvh.duration()
             ),
-        });
+        }
+        .into());
     }
     let mapped: Vec<_> = bvh.resample(FPS).iter().map(|pose| mapper.frame(pose)).collect();
     check_positions(bvh, &mapped)?;
     let mapped = Joints::from_frames_f64(&mapped);
     let features = features_from_joints(&mapped, &Skeleton::t2m())
-        .map_err(|e| Error::Invalid { what: bvh.path.display().to_string(), problem: format!("{e}") })?;
+        .map_err(|e| m2dm_core::Error::Invalid { what: bvh.path.display().to_string(), problem: format!("{e}") })?;
     let joints = recover_from_ric(&features, &MotionLayout::HUMANML3D)?;
     let names = Skeleton::t2m().names;
     Ok(Imported {
@@ -113,7 +114,7 @@ fn check_positions(bvh: &Bvh, frames: &[Vec<m2dm_core::quat::Vec3>]) -> Result<(
         if let Some((j, p)) =
             frame.iter().enumerate().find(|(_, p)| p.iter().any(|v| v.is_nan() || v.abs() > MAX_COORDINATE_M))
         {
-            return Err(Error::Invalid {
+            return Err(m2dm_core::Error::Invalid {
                 what: bvh.path.display().to_string(),
                 problem: format!(
                     "at {:.2} s (frame {k} at 20 fps) joint {} is at {p:?} m, beyond {MAX_COORDINATE_M:e} m: the file's \
@@ -121,7 +122,7 @@ fn check_positions(bvh: &Bvh, frames: &[Vec<m2dm_core::quat::Vec3>]) -> Result<(
                     k as f64 / FPS,
                     names[j]
                 ),
-            });
+            }.into());
         }
     }
     Ok(())
