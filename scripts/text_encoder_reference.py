@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Reference values for m2dm's pretrained text encoders (crates/m2dm-core/src/text/{clip,bert,tokenizer}.rs;
-tests crates/m2dm-core/tests/text_encoders.rs).
+"""Reference values for m2dm's pretrained text encoders (crates/m2dm-text/src/{clip,bert,tokenizer}.rs;
+tests crates/m2dm-text/tests/text_encoders.rs).
 
 Writes tests/fixtures/text/:
 

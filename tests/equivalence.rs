@@ -336,7 +336,7 @@ mod wgpu_vs_ndarray {
         TensorData::new(ids, [3, 10])
     }
 
-    /// CLIP's text tower (m2dm-core `text::clip`, tiny: OpenAI's vocabulary, width 16, 2 layers) on 3 captions'
+    /// CLIP's text tower (m2dm-text `clip`, tiny: OpenAI's vocabulary, width 16, 2 layers) on 3 captions'
     /// ids, padded with 0 after `<|endoftext|>`: the hidden states `[3, 10, 16]` flattened, then the text
     /// embeddings at the end-of-text tokens (argmax pooling), `[3, 176]` together.
     /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.
@@ -353,7 +353,7 @@ mod wgpu_vs_ndarray {
         );
     }
 
-    /// BERT with mean pooling (m2dm-core `text::bert`, tiny: BERT's vocabulary, width 16, 2 layers) on 3 captions'
+    /// BERT with mean pooling (m2dm-text `bert`, tiny: BERT's vocabulary, width 16, 2 layers) on 3 captions'
     /// ids with their padding mask: the hidden states `[3, 10, 16]` flattened, then the normalised mean-pooled
     /// embeddings, `[3, 176]` together.
     /// Measured on lavapipe: max |diff| 4.8e-7 (outputs O(1)); tolerance 1e-5 + 1e-4·|x|.

@@ -3,7 +3,7 @@
 
 Written by us from OUR configs (crates/m2dm-vq/src/{config,encoder,model,quantizer,loss}.rs,
 crates/m2dm-diffusion/src/{denoiser/,model,loss,process,sample,bench}.rs,
-crates/m2dm-core/src/text/{word_encoder,vocabulary}.rs): the same layer counts, widths, heads, feed-forward
+crates/m2dm-text/src/{word_encoder,vocabulary}.rs): the same layer counts, widths, heads, feed-forward
 widths, code width, codebook size, downsampling, token counts and losses. It is a timing reference only: the
 weights are fresh, and nothing here is meant to reproduce m2dm's numbers.
 
@@ -54,7 +54,7 @@ RSS_AFTER_IMPORT_MIB = None  # set in main(): the interpreter with torch loaded,
 
 # ---------------------------------------------------------------------------------------------------------------
 # Configs (ours: crates/m2dm-vq/src/config.rs, crates/m2dm-diffusion/src/train.rs, denoiser/mod.rs,
-# crates/m2dm-core/src/text/word_encoder.rs)
+# crates/m2dm-text/src/word_encoder.rs)
 
 FEATURE_DIM = 263  # MotionLayout::HUMANML3D.dim()
 WINDOW_FRAMES = 196  # MotionLayout::HUMANML3D.window_frames
@@ -509,7 +509,7 @@ def bench_vq(args, dev: Device) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Word encoder (crates/m2dm-core/src/text/{vocabulary,word_encoder}.rs)
+# Word encoder (crates/m2dm-text/src/{vocabulary,word_encoder}.rs)
 
 
 def split_words(text: str) -> list[str]:

@@ -299,6 +299,22 @@ struct TrainStage {
     fresh_args: Vec<String>,
 }
 
+impl TrainStage {
+    /// The `m2dm` arguments of the stage's child process: its command, `--out`, its inputs, and `--resume` or
+    /// the arguments of a fresh run.
+    fn args(&self, state: StageState) -> Vec<String> {
+        let mut args = strings(self.command);
+        args.extend(["--out".to_owned(), self.run.display().to_string()]);
+        args.extend(self.args.iter().cloned());
+        if state == StageState::Resume {
+            args.push("--resume".to_owned());
+        } else {
+            args.extend(self.fresh_args.iter().cloned());
+        }
+        args
+    }
+}
+
 fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|s| (*s).to_owned()).collect()
 }
@@ -310,23 +326,15 @@ fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
     let mut todo = Vec::new();
     for (i, st) in stages.iter().enumerate() {
         let state = stage_state(&st.run);
-        let mut args = strings(st.command);
-        args.extend(["--out".to_owned(), st.run.display().to_string()]);
-        args.extend(st.args.iter().cloned());
         match state {
             StageState::Done => {
                 eprintln!("[{}/7] {}: done already, kept", st.number, st.title);
                 continue;
             }
-            StageState::Resume => {
-                eprintln!("[{}/7] {}: resuming from the last checkpoint", st.number, st.title);
-                args.push("--resume".to_owned());
-            }
-            StageState::Fresh => {
-                eprintln!("[{}/7] {}", st.number, st.title);
-                args.extend(st.fresh_args.iter().cloned());
-            }
+            StageState::Resume => eprintln!("[{}/7] {}: resuming from the last checkpoint", st.number, st.title),
+            StageState::Fresh => eprintln!("[{}/7] {}", st.number, st.title),
         }
+        let args = st.args(state);
         let name = st.run.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
         let log = st.run.with_file_name(format!("{name}.log"));
         jobs.push(Job { label: format!("[{}/7] {name}", st.number), args, run: st.run.clone(), steps: st.steps, log });
@@ -343,6 +351,71 @@ fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
         seconds[i] = s;
     }
     Ok(seconds)
+}
+
+/// The first side-by-side group: the VQ-VAE (stage 2) and the evaluator (stage 6), which need only the data.
+fn first_trainings(plan: &Plan, data: &Path, vq: &Path, evaluator: &Path) -> Vec<TrainStage> {
+    let (d, seed) = (data.display().to_string(), plan.seed.to_string());
+    vec![
+        TrainStage {
+            number: 2,
+            title: format!("VQ-VAE, tiny, {} steps", plan.vq_steps),
+            command: &["train", "vq"],
+            run: vq.to_path_buf(),
+            steps: plan.vq_steps,
+            args: strings(&["--data", &d]),
+            fresh_args: strings(&["--preset", "tiny", "--steps", &plan.vq_steps.to_string(), "--seed", &seed]),
+        },
+        TrainStage {
+            number: 6,
+            title: format!("evaluator, small, {} steps", plan.evaluator_steps),
+            command: &["train", "evaluator"],
+            run: evaluator.to_path_buf(),
+            steps: plan.evaluator_steps,
+            args: strings(&["--data", &d]),
+            fresh_args: strings(&["--preset", "small", "--steps", &plan.evaluator_steps.to_string(), "--seed", &seed]),
+        },
+    ]
+}
+
+/// The second group: the denoiser with the linear schedule (stage 4) and with the static priorities (stage 5).
+fn denoiser_trainings(
+    plan: &Plan,
+    data: &Path,
+    vq: &Path,
+    priority: &Path,
+    linear: &Path,
+    static_run: &Path,
+) -> Vec<TrainStage> {
+    let (d, seed, steps) = (data.display().to_string(), plan.seed.to_string(), plan.diffusion_steps);
+    let (v, p) = (vq.display().to_string(), priority.display().to_string());
+    let diffusion_args = |priority: Option<&str>| {
+        let mut args = strings(&["--preset", "tiny", "--steps", &steps.to_string(), "--seed", &seed]);
+        if let Some(p) = priority {
+            args.extend(["--priority".to_owned(), p.to_owned()]);
+        }
+        args
+    };
+    vec![
+        TrainStage {
+            number: 4,
+            title: format!("denoiser, linear schedule, {steps} steps"),
+            command: &["train", "diffusion"],
+            run: linear.to_path_buf(),
+            steps,
+            args: strings(&["--vq", &v, "--data", &d]),
+            fresh_args: diffusion_args(None),
+        },
+        TrainStage {
+            number: 5,
+            title: format!("denoiser, static-priority schedule, {steps} steps"),
+            command: &["train", "diffusion"],
+            run: static_run.to_path_buf(),
+            steps,
+            args: strings(&["--vq", &v, "--data", &d]),
+            fresh_args: diffusion_args(Some(&p)),
+        },
+    ]
 }
 
 /// Checks that `out` holds nothing or an earlier demo with the same plan, and records the plan.
@@ -420,27 +493,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         Ok(())
     })?;
 
-    let (d, seed) = (data.display().to_string(), plan.seed.to_string());
-    let spent = stage_group(&[
-        TrainStage {
-            number: 2,
-            title: format!("VQ-VAE, tiny, {} steps", plan.vq_steps),
-            command: &["train", "vq"],
-            run: vq.clone(),
-            steps: plan.vq_steps,
-            args: strings(&["--data", &d]),
-            fresh_args: strings(&["--preset", "tiny", "--steps", &plan.vq_steps.to_string(), "--seed", &seed]),
-        },
-        TrainStage {
-            number: 6,
-            title: format!("evaluator, small, {} steps", plan.evaluator_steps),
-            command: &["train", "evaluator"],
-            run: evaluator.clone(),
-            steps: plan.evaluator_steps,
-            args: strings(&["--data", &d]),
-            fresh_args: strings(&["--preset", "small", "--steps", &plan.evaluator_steps.to_string(), "--seed", &seed]),
-        },
-    ])?;
+    let spent = stage_group(&first_trainings(&plan, &data, &vq, &evaluator))?;
     (t.vq, t.evaluator) = (spent[0], spent[1]);
 
     let priority_state = match m2dm_priority::Priorities::load(&priority) {
@@ -463,35 +516,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         static_priority_file(&args).map(drop)
     })?;
 
-    let steps = plan.diffusion_steps;
-    let (v, p) = (vq.display().to_string(), priority.display().to_string());
-    let diffusion_args = |priority: Option<&str>| {
-        let mut args = strings(&["--preset", "tiny", "--steps", &steps.to_string(), "--seed", &seed]);
-        if let Some(p) = priority {
-            args.extend(["--priority".to_owned(), p.to_owned()]);
-        }
-        args
-    };
-    let spent = stage_group(&[
-        TrainStage {
-            number: 4,
-            title: format!("denoiser, linear schedule, {steps} steps"),
-            command: &["train", "diffusion"],
-            run: linear.clone(),
-            steps,
-            args: strings(&["--vq", &v, "--data", &d]),
-            fresh_args: diffusion_args(None),
-        },
-        TrainStage {
-            number: 5,
-            title: format!("denoiser, static-priority schedule, {steps} steps"),
-            command: &["train", "diffusion"],
-            run: static_run.clone(),
-            steps,
-            args: strings(&["--vq", &v, "--data", &d]),
-            fresh_args: diffusion_args(Some(&p)),
-        },
-    ])?;
+    let spent = stage_group(&denoiser_trainings(&plan, &data, &vq, &priority, &linear, &static_run))?;
     (t.linear, t.r#static) = (spent[0], spent[1]);
 
     // The evaluation and the samples run again when a stage trained now or there is no report yet.
@@ -711,6 +736,34 @@ mod tests {
         assert_eq!(stage_state(&run_dir), StageState::Done);
         std::fs::write(run_dir.join("model.mpk"), [7u8; 500]).unwrap();
         assert_eq!(stage_state(&run_dir), StageState::Resume, "a truncated model.mpk is not kept");
+    }
+
+    #[test]
+    fn every_training_stage_passes_arguments_the_command_line_takes() {
+        use clap::Parser;
+        let out = Path::new("/demo");
+        let (data, vq, evaluator) = (out.join("data"), out.join("vq"), out.join("evaluator"));
+        let (priority, linear, static_run) = (out.join("priority.json"), out.join("linear"), out.join("static"));
+        for plan in [Plan::quick(0), Plan::full(7)] {
+            let mut stages = first_trainings(&plan, &data, &vq, &evaluator);
+            stages.extend(denoiser_trainings(&plan, &data, &vq, &priority, &linear, &static_run));
+            assert_eq!(stages.iter().map(|s| s.number).collect::<Vec<_>>(), [2, 6, 4, 5]);
+            for stage in &stages {
+                for state in [StageState::Fresh, StageState::Resume] {
+                    let args = stage.args(state);
+                    let parsed =
+                        crate::cli::Cli::try_parse_from(std::iter::once("m2dm".to_owned()).chain(args.clone()))
+                            .unwrap_or_else(|e| {
+                                panic!("stage {} ({state:?}): m2dm {}: {e}", stage.number, args.join(" "))
+                            });
+                    assert!(matches!(parsed.command, crate::cli::Command::Train(_)), "{args:?}");
+                    assert_eq!(args.contains(&"--resume".to_owned()), state == StageState::Resume, "{args:?}");
+                }
+            }
+            let fresh = stages[3].args(StageState::Fresh);
+            assert!(fresh.windows(2).any(|w| w[0] == "--priority" && w[1] == priority.display().to_string()));
+            assert!(fresh.windows(2).any(|w| w[0] == "--steps" && w[1] == plan.diffusion_steps.to_string()));
+        }
     }
 
     #[test]

@@ -132,7 +132,8 @@ impl BertConfig {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an activation other than `gelu`, a
+    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an
+    /// activation other than `gelu`, a
     /// relative position embedding, or a config [`validate`](Self::validate) rejects.
     pub fn from_hf_config(path: &Path) -> Result<BertConfig> {
         let json: HfBertConfig = hf::read_json(path)?;
@@ -325,7 +326,8 @@ impl<B: Backend> BertModel<B> {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
+    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming
+    /// the
     /// checkpoint keys that are missing or misshapen.
     pub fn load_safetensors(self, path: &Path) -> Result<BertModel<B>> {
         let map = self.key_table();

@@ -122,7 +122,8 @@ impl ClipTextConfig {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an unknown `hidden_act` or a
+    /// [`m2dm_core::Error::Read`] / [`m2dm_core::Error::Parse`] for the file, [`m2dm_core::Error::Invalid`] for an
+    /// unknown `hidden_act` or a
     /// config [`validate`](Self::validate) rejects.
     pub fn from_hf_config(path: &Path) -> Result<ClipTextConfig> {
         let json: HfConfig = hf::read_json(path)?;
@@ -327,7 +328,8 @@ impl<B: Backend> ClipTextModel<B> {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming the
+    /// [`m2dm_core::Error::Read`] / [`Error::Checkpoint`] for an unreadable file, [`Error::CheckpointMismatch`] naming
+    /// the
     /// checkpoint keys that are missing or misshapen.
     pub fn load_safetensors(self, path: &Path) -> Result<ClipTextModel<B>> {
         let map = self.key_table();
@@ -432,7 +434,8 @@ impl<B: Backend> ClipTextEncoder<B> {
     /// # Errors
     ///
     /// What [`ClipTextConfig::from_hf_config`], [`ClipTextModel::load_safetensors`], the tokeniser loaders and
-    /// [`new`](Self::new) report; [`m2dm_core::Error::Read`] naming `tokenizer.json` when neither tokeniser file exists.
+    /// [`new`](Self::new) report; [`m2dm_core::Error::Read`] naming `tokenizer.json` when neither tokeniser file
+    /// exists.
     pub fn from_pretrained(dir: &Path, device: &B::Device) -> Result<ClipTextEncoder<B>> {
         let config_path = dir.join("config.json");
         let config = if config_path.is_file() {

@@ -194,7 +194,8 @@ pub(crate) fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(
 ///
 /// # Errors
 ///
-/// [`m2dm_core::Error::Read`] if it cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not the JSON expected.
+/// [`m2dm_core::Error::Read`] if it cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not the JSON
+/// expected.
 pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text =
         std::fs::read_to_string(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;

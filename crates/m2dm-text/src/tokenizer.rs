@@ -255,7 +255,8 @@ impl TextTokenizer {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption that is empty after
+    /// [`m2dm_core::Error::Invalid`] for an empty batch, [`Error::EmptyCaption`] for the first caption that is empty
+    /// after
     /// trimming, [`Error::Tokenizer`] if the library fails.
     pub fn encode(&self, texts: &[&str]) -> Result<TokenBatch> {
         if texts.is_empty() {

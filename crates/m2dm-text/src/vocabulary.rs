@@ -165,7 +165,8 @@ impl Vocabulary {
     ///
     /// # Errors
     ///
-    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not a valid
+    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (with the line) if it is not
+    /// a valid
     /// vocabulary.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)

@@ -199,7 +199,8 @@ impl Bvh {
     /// Read and parse a BVH file.
     ///
     /// # Errors
-    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (file and line) if it is malformed.
+    /// [`m2dm_core::Error::Read`] if the file cannot be read, [`m2dm_core::Error::Parse`] (file and line) if it is
+    /// malformed.
     pub fn read(path: &Path) -> Result<Bvh> {
         let bytes =
             std::fs::read(path).map_err(|source| m2dm_core::Error::Read { path: path.to_path_buf(), source })?;
