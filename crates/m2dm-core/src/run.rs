@@ -642,6 +642,20 @@ pub trait Progress {
     fn finish(&mut self);
 }
 
+/// What a training call reached: the VQ-VAE's, the denoiser's and the evaluator's trainers return it with their
+/// own validation `V`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TrainSummary<V> {
+    /// Steps done in total (including those before a resume).
+    pub steps: u64,
+    /// Steps done in this call.
+    pub new_steps: u64,
+    /// The last validation.
+    pub validation: V,
+    /// Seconds spent in this call.
+    pub seconds: f64,
+}
+
 /// A [`Progress`] that shows nothing.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Silent;

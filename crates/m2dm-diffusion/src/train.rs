@@ -256,18 +256,8 @@ pub struct Validation {
     pub items: usize,
 }
 
-/// What [`train`] reached.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct TrainSummary {
-    /// Steps done in total (including those before a resume).
-    pub steps: u64,
-    /// Steps done in this call.
-    pub new_steps: u64,
-    /// The last validation, when there was validation data.
-    pub validation: Option<Validation>,
-    /// Seconds spent in this call.
-    pub seconds: f64,
-}
+/// What [`train`] reached; the last validation, when there was validation data.
+pub type TrainSummary = m2dm_core::run::TrainSummary<Option<Validation>>;
 
 /// One line of `log.jsonl`.
 #[derive(Serialize)]

@@ -242,17 +242,7 @@ pub fn validate<B: Backend>(
 use burn::tensor::ElementConversion as _;
 
 /// What [`train`] reached.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct TrainSummary {
-    /// Steps done in total (including those before a resume).
-    pub steps: u64,
-    /// Steps done in this call.
-    pub new_steps: u64,
-    /// The last validation.
-    pub validation: Validation,
-    /// Seconds spent in this call.
-    pub seconds: f64,
-}
+pub type TrainSummary = m2dm_core::run::TrainSummary<Validation>;
 
 /// One line of `log.jsonl`.
 #[derive(Serialize)]

@@ -146,5 +146,5 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
             100.0 * v.x0_accuracy
         );
     }
-    Ok(serde_json::to_value(&summary)?)
+    Ok(serde_json::to_value(summary)?)
 }

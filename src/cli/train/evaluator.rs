@@ -90,10 +90,5 @@ pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<s
         v.mm_dist,
         v.pairs
     );
-    Ok(serde_json::json!({
-        "steps": summary.steps,
-        "new_steps": summary.new_steps,
-        "seconds": summary.seconds,
-        "validation": v,
-    }))
+    Ok(serde_json::to_value(summary)?)
 }

@@ -74,5 +74,5 @@ pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Val
         config.model.codebook_size,
         v.perplexity
     );
-    Ok(serde_json::to_value(&summary)?)
+    Ok(serde_json::to_value(summary)?)
 }

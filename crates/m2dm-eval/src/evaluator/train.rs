@@ -195,17 +195,7 @@ struct LogEntry {
 }
 
 /// What a training call did.
-#[derive(Clone, Copy, Debug)]
-pub struct TrainSummary {
-    /// Steps done in total.
-    pub steps: u64,
-    /// Steps done by this call.
-    pub new_steps: u64,
-    /// The last validation.
-    pub validation: Validation,
-    /// Wall time of this call.
-    pub seconds: f64,
-}
+pub type TrainSummary = m2dm_core::run::TrainSummary<Validation>;
 
 /// The motion of a batch as the movement encoder takes it: `[batch, frames, dim_pose − 4]`.
 fn batch_motion<B: Backend>(batch: &mut Batch, config: &EvaluatorConfig, device: &B::Device) -> Tensor<B, 3> {
