@@ -15,7 +15,23 @@ type B = burn::backend::Wgpu;
 #[cfg(not(feature = "wgpu"))]
 type B = burn::backend::NdArray<f32>;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    // `Result` from `main` would print the error's Debug form; a user reads its message and causes.
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err}");
+            let mut source = err.source();
+            while let Some(cause) = source {
+                eprintln!("  caused by: {cause}");
+                source = cause.source();
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let text = args.next().unwrap_or_else(|| "a person walks forward".to_owned());
     let out = args.next().unwrap_or_else(|| "joints.npy".to_owned());

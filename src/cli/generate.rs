@@ -111,7 +111,7 @@ fn is_generation_output(dir: &Path) -> bool {
 
 /// Refuse an `--out` that holds files of the user's: it must not exist, be empty, or be an earlier generation
 /// output, unless `force`.
-pub(crate) fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
+fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
     if !out.exists() || force {
         return Ok(());
     }

@@ -13,9 +13,8 @@ use crate::backend::{self, Backend};
 /// Load one split, saying on stderr what the loader skipped.
 pub fn load_split(dir: &Path, kind: DatasetKind, split: Split) -> anyhow::Result<MotionDataset> {
     let data = m2dm_pipeline::data::load_split(dir, kind, split)?;
-    let skipped = data.report().skipped.len();
-    if skipped > 0 {
-        eprintln!("warning: skipped {skipped} bad clip(s) of the {split} split (run `m2dm data check` for details)");
+    if let Some(warning) = m2dm_pipeline::data::skipped_warning(&data, split) {
+        eprintln!("{warning}");
     }
     Ok(data)
 }

@@ -28,6 +28,14 @@ pub fn load_split(dir: &Path, kind: DatasetKind, split: Split) -> Result<MotionD
     Ok(data)
 }
 
+/// The warning for the clips the loader skipped in `data` (a `split` of a dataset), or `None` when it kept them all.
+pub fn skipped_warning(data: &MotionDataset, split: Split) -> Option<String> {
+    let skipped = data.report().skipped.len();
+    (skipped > 0).then(|| {
+        format!("warning: skipped {skipped} bad clip(s) of the {split} split (run `m2dm data check` for details)")
+    })
+}
+
 /// The token file of `split`, and whether it was written now.
 #[derive(Debug)]
 pub struct SplitTokens {

@@ -39,7 +39,7 @@ use m2dm_eval::{Embeddings, Evaluator, R_PRECISION_BATCH, metric_rng_stream, mul
 use m2dm_vq::train::TrainedVq;
 use serde::Serialize;
 
-use crate::data::load_split;
+use crate::data::{load_split, skipped_warning};
 use crate::error::{Error, Result, loading};
 use crate::generator::Generator;
 
@@ -364,11 +364,8 @@ pub fn evaluate<B: Backend>(
     let generators: Vec<Generator<B>> = runs.iter().map(|(_, p)| Generator::load(p, device)).collect::<Result<_>>()?;
     let kind = generators[0].vq().config.dataset;
     let data = load_split(data_dir, kind, Split::Test)?;
-    let skipped = data.report().skipped.len();
-    if skipped > 0 {
-        progress.note(&format!(
-            "warning: skipped {skipped} bad clip(s) of the test split (run `m2dm data check` for details)"
-        ));
+    if let Some(warning) = skipped_warning(&data, Split::Test) {
+        progress.note(&warning);
     }
     let evaluator = Evaluator::<B>::load(evaluator_path, Some(data.stats()), device)
         .map_err(loading("the evaluator", evaluator_path))?;
