@@ -1,5 +1,5 @@
-//! Training the text-conditioned denoiser (paper §3.2, §4.1): a hand-written loop, generic over
-//! `B: AutodiffBackend`, of the same make as the VQ-VAE's.
+//! Training the text-conditioned denoiser (paper §3.2, §4.1), generic over `B: AutodiffBackend`: its step and
+//! validation in the loop every trainer shares ([`m2dm_core::run::train_loop`]).
 //!
 //! Each step takes a batch of token sequences, pads them with `[PAD]` to `N` tokens (so the model learns where a
 //! motion ends), picks one caption per item, draws `t ~ U{1..T}` and `x_t ~ q(x_t | x0)` under the (per-code)
@@ -22,13 +22,15 @@
 use std::path::Path;
 use std::time::Instant;
 
-use burn::module::{AutodiffModule, Module};
+use burn::module::AutodiffModule;
+use burn::optim::AdamConfig;
 use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
+use m2dm_core::run::{
+    LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
+};
 use m2dm_text::{FrozenTextEncoder, TextEncoder, TextEncoderChoice, Vocabulary, WordEncoderConfig};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -48,7 +50,6 @@ pub use m2dm_core::run::MODEL_FILE;
 pub const VOCABULARY_FILE: &str = "vocabulary.json";
 /// The per-code priority scores the run's schedule uses (absent: the uniform base schedule).
 pub const PRIORITIES_FILE: &str = "priorities.json";
-use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 
 /// Everything a diffusion training run depends on; saved as `RUN/config.json` before the first step.
 ///
@@ -188,9 +189,6 @@ impl DiffusionTrainConfig {
         if self.batch_size == 0 {
             return bad("batch_size", "0".into(), "must be at least 1");
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", self.lr.to_string(), "must be positive");
-        }
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
             return bad("weight_decay", self.weight_decay.to_string(), "must be non-negative");
         }
@@ -203,13 +201,9 @@ impl DiffusionTrainConfig {
         if !self.warp_lambda.is_finite() {
             return bad("warp_lambda", self.warp_lambda.to_string(), "must be finite");
         }
-        for (field, v) in
-            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)]
-        {
-            if v == 0 {
-                return bad(field, "0".into(), "must be at least 1");
-            }
-        }
+        let every =
+            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)];
+        check_schedule(self.lr, &every).map_err(|b| Error::InvalidTrainConfig { field: b.field, reason: b.reason })?;
         Ok(())
     }
 
@@ -259,22 +253,12 @@ pub struct Validation {
 /// What [`train`] reached; the last validation, when there was validation data.
 pub type TrainSummary = m2dm_core::run::TrainSummary<Option<Validation>>;
 
-/// One line of `log.jsonl`.
+/// The figures of a logged training step.
 #[derive(Serialize)]
-struct LogEntry {
-    step: u64,
-    kind: &'static str,
-    lr: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    loss: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    vlb: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    aux: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    steps_per_second: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    validation: Option<Validation>,
+struct StepFigures {
+    loss: f64,
+    vlb: f64,
+    aux: f64,
 }
 
 /// The tensors of one training (or validation) batch.
@@ -480,12 +464,99 @@ struct Data<'a, B: AutodiffBackend> {
     val_schedule: Option<LogSchedule<B::InnerBackend>>,
 }
 
+/// The denoiser's part of the training loop ([`m2dm_core::run::train_loop`]), for either kind of model: its
+/// batches, its loss and its validation.
+struct DiffusionTrainer<'a, B: AutodiffBackend, M> {
+    config: &'a DiffusionTrainConfig,
+    data: &'a Data<'a, B>,
+    device: &'a B::Device,
+    model: std::marker::PhantomData<M>,
+}
+
+impl<B, M> Trainer<B> for DiffusionTrainer<'_, B, M>
+where
+    B: AutodiffBackend,
+    M: AutodiffModule<B> + Denoise<B>,
+    M::InnerModule: Denoise<B::InnerBackend>,
+{
+    type Model = M;
+    type Figures = StepFigures;
+    type Validation = Option<Validation>;
+    type Error = Error;
+    const LABEL: &'static str = "train diffusion";
+
+    fn loss(&mut self, model: &M, step: u64, log: bool) -> Result<StepLoss<B, StepFigures>, Error> {
+        let (config, train_data, schedule) = (self.config, self.data.train, &self.data.schedule);
+        let n = config.model.denoiser.max_tokens;
+        let batch_size = config.batch_size.min(train_data.len());
+        let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0xd1ff, step));
+        let indices = batch_indices(train_data.len(), batch_size, config.seed, step);
+        let batch = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, self.device);
+        let x_t = q_sample(schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
+        let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
+        let text = model.encode_text(&texts, self.device)?;
+        let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
+        let loss = diffusion_loss(schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
+        let figures = log.then(|| {
+            let scalar = |t: &Tensor<B, 1>| f64::from(t.clone().into_scalar().elem::<f32>());
+            StepFigures { loss: scalar(&loss.total), vlb: scalar(&loss.vlb), aux: scalar(&loss.aux) }
+        });
+        if let Some(f) = &figures
+            && !f.loss.is_finite()
+        {
+            return Err(Error::Data(format!("the loss is not finite ({}) at step {}", f.loss, step + 1)));
+        }
+        Ok(StepLoss { loss: loss.total, figures })
+    }
+
+    fn describe(&self, f: &StepFigures) -> String {
+        format!("loss {:.4} vlb {:.4} aux {:.4}", f.loss, f.vlb, f.aux)
+    }
+
+    fn validate(&mut self, model: &M::InnerModule, _step: u64) -> Result<Option<Validation>, Error> {
+        match (self.data.val, &self.data.val_schedule) {
+            (Some(val_data), Some(val_schedule)) => {
+                Ok(Some(validate(model, val_schedule, val_data, self.config, self.device)?))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    fn describe_validation(&self, step: u64, v: &Option<Validation>) -> String {
+        match v {
+            Some(v) => {
+                format!(
+                    "step {step}: val vlb {:.4}, aux {:.4}, x0 accuracy {:.1}%",
+                    v.vlb,
+                    v.aux,
+                    100.0 * v.x0_accuracy
+                )
+            }
+            None => format!("step {step}: no validation split"),
+        }
+    }
+}
+
+impl DiffusionTrainConfig {
+    /// The loop's schedule: steps, warm-up, logging, validation and checkpoints.
+    pub fn loop_schedule(&self) -> Schedule {
+        Schedule {
+            steps: self.steps,
+            warmup: Warmup { lr: self.lr, steps: self.warmup_steps },
+            seed: self.seed,
+            log_every: self.log_every,
+            val_every: self.val_every,
+            checkpoint_every: self.checkpoint_every,
+        }
+    }
+}
+
 /// The training loop of [`train`], for either kind of model.
 #[allow(clippy::too_many_arguments)]
 fn train_model<B, M>(
     config: &DiffusionTrainConfig,
     run: &RunDir,
-    mut model: M,
+    model: M,
     data: &Data<'_, B>,
     device: &B::Device,
     progress: &mut dyn Progress,
@@ -497,116 +568,14 @@ where
     M: AutodiffModule<B> + Denoise<B>,
     M::InnerModule: Denoise<B::InnerBackend>,
 {
-    let (train_data, val_data, schedule) = (data.train, data.val, &data.schedule);
-    let n = config.model.denoiser.max_tokens;
-    let mut optim = AdamConfig::new()
+    let optim = AdamConfig::new()
         .with_beta_1(0.9)
         .with_beta_2(0.999)
         .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
         .init::<B, M>();
-    let mut step = 0u64;
-    if let Some(ckpt) = run.load_checkpoint()? {
-        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
-        model = model.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
-        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
-        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
-        step = ckpt.state.step;
-        progress.note(&format!("resuming {} at step {step}", run.path().display()));
-    }
-    let save = |model: &M, optim: &_, step: u64| {
-        let files = [
-            (CKPT_MODEL, record_to_bytes::<B, _>(model.clone().into_record())?),
-            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<M, B>::to_record(optim))?),
-        ];
-        run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files).map_err(Error::from)
-    };
-
-    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
-    let warmup = Warmup { lr: config.lr, steps: config.warmup_steps };
-    let batch_size = config.batch_size.min(train_data.len());
-    let first = step;
-    progress.start("train diffusion", step, config.steps);
-    let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
-    let mut last_val = None;
-    while step < end {
-        B::seed(device, step_seed(config.seed, step));
-        let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0xd1ff, step));
-        let indices = batch_indices(train_data.len(), batch_size, config.seed, step);
-        let batch = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, device);
-        let x_t = q_sample(schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
-        let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
-        let text = model.encode_text(&texts, device)?;
-        let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
-        let loss = diffusion_loss(schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
-        let lr = warmup.at(step);
-        let log_now = (step + 1).is_multiple_of(config.log_every);
-        let values = log_now.then(|| {
-            let scalar = |t: &Tensor<B, 1>| f64::from(t.clone().into_scalar().elem::<f32>());
-            (scalar(&loss.total), scalar(&loss.vlb), scalar(&loss.aux))
-        });
-        if let Some((total, _, _)) = values
-            && !total.is_finite()
-        {
-            return Err(Error::Data(format!("the loss is not finite ({total}) at step {}", step + 1)));
-        }
-        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
-        model = optim.step(lr, model, grads);
-        step += 1;
-        window_steps += 1;
-        if let Some((total, vlb, aux)) = values {
-            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
-            (window_start, window_steps) = (Instant::now(), 0);
-            run.log(&LogEntry {
-                step,
-                kind: "train",
-                lr,
-                loss: Some(total),
-                vlb: Some(vlb),
-                aux: Some(aux),
-                steps_per_second: Some(rate),
-                validation: None,
-            })?;
-            progress.step(step, &format!("loss {total:.4} vlb {vlb:.4} aux {aux:.4}"));
-        } else {
-            progress.step(step, "");
-        }
-        if let (Some(val_data), Some(val_schedule)) = (val_data, &data.val_schedule)
-            && (step.is_multiple_of(config.val_every) || step == config.steps)
-        {
-            let v = validate(&model.valid(), val_schedule, val_data, config, device)?;
-            run.log(&LogEntry {
-                step,
-                kind: "val",
-                lr,
-                loss: None,
-                vlb: None,
-                aux: None,
-                steps_per_second: None,
-                validation: Some(v),
-            })?;
-            progress.note(&format!(
-                "step {step}: val vlb {:.4}, aux {:.4}, x0 accuracy {:.1}%",
-                v.vlb,
-                v.aux,
-                100.0 * v.x0_accuracy
-            ));
-            last_val = Some(v);
-        }
-        if step.is_multiple_of(config.checkpoint_every) || step == end {
-            save(&model, &optim, step)?;
-        }
-    }
-    progress.finish();
-    if step >= config.steps {
-        let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
-        run.write_file(MODEL_FILE, &bytes)?;
-    }
-    Ok(TrainSummary {
-        steps: step,
-        new_steps: step - first,
-        validation: last_val,
-        seconds: started.elapsed().as_secs_f64(),
-    })
+    let mut trainer = DiffusionTrainer { config, data, device, model: std::marker::PhantomData };
+    let at = LoopRun { run, stop_after, started };
+    train_loop(&mut trainer, model, optim, &config.loop_schedule(), at, device, progress)
 }
 
 fn save_json(path: &Path, value: &impl Serialize) -> Result<(), Error> {
@@ -677,20 +646,6 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDi
     let priorities: Option<Vec<f32>> =
         if priorities_path.is_file() { Some(read_json(&priorities_path)?) } else { None };
     let schedule = config.per_code_schedule(priorities.as_deref())?;
-    let final_model = path.join(MODEL_FILE);
-    let (bytes, what) = if final_model.is_file() {
-        let bytes = std::fs::read(&final_model)
-            .map_err(|source| Error::Core(m2dm_core::Error::Read { path: final_model.clone(), source }))?;
-        (bytes, final_model.display().to_string())
-    } else {
-        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
-            Error::Core(m2dm_core::Error::invalid(
-                path.display().to_string(),
-                "the run has neither a final model.mpk nor a checkpoint",
-            ))
-        })?;
-        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
-    };
     let frozen = config.text_encoder.load::<B>(device).map_err(|e| {
         Error::Model(format!(
             "{} was trained with the text encoder {}, which cannot be loaded: {e}",
@@ -702,13 +657,13 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedDi
         None => {
             let vocabulary = Vocabulary::load(&path.join(VOCABULARY_FILE))?;
             let model: TextToTokens<B> = config.model.init(vocabulary, device)?;
-            DiffusionModel::Words(model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?))
+            DiffusionModel::Words(run.load_model(model, device)?)
         }
         Some(frozen) => {
             let model = FrozenTextToTokens::<B>::new(&config.model.denoiser, frozen, device).map_err(|e| {
                 Error::Model(format!("{}: {e} (the text encoder of {})", path.display(), config.text_encoder))
             })?;
-            DiffusionModel::Frozen(model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?))
+            DiffusionModel::Frozen(run.load_model(model, device)?)
         }
     };
     Ok(TrainedDiffusion { config, model, schedule, priorities })

@@ -92,3 +92,9 @@ pub enum Error {
     #[error(transparent)]
     Vq(#[from] m2dm_vq::Error),
 }
+
+impl From<m2dm_core::run::BadField> for Error {
+    fn from(bad: m2dm_core::run::BadField) -> Self {
+        Error::InvalidConfig { field: bad.field, reason: bad.reason }
+    }
+}

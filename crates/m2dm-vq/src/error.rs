@@ -108,3 +108,9 @@ pub enum Error {
     #[error("the backend failed to finish its work")]
     Backend(#[from] burn::tensor::backend::ExecutionError),
 }
+
+impl From<m2dm_core::run::BadField> for Error {
+    fn from(bad: m2dm_core::run::BadField) -> Self {
+        Error::InvalidConfig { field: bad.field, reason: bad.reason }
+    }
+}

@@ -1,5 +1,6 @@
-//! Training the VQ-VAE (paper §3.1, §4.1 "Implementation details"): a hand-written loop, generic
-//! over `B: AutodiffBackend`.
+//! Training the VQ-VAE (paper §3.1, §4.1 "Implementation details"), generic over
+//! `B: AutodiffBackend`: its step, codebook initialisation and validation in the loop every trainer
+//! shares ([`m2dm_core::run::train_loop`]).
 //!
 //! - Adam, β = (0.9, 0.999), weight decay 1e-4 (L2, as PyTorch's `Adam(weight_decay=…)`), learning
 //!   rate 1e-4 after a linear warm-up, on random 64-frame crops of the training split.
@@ -16,22 +17,22 @@
 use std::path::Path;
 use std::time::Instant;
 
-use burn::module::{AutodiffModule, Module};
+use burn::optim::AdamConfig;
 use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::dataset::{Batcher, MotionDataset};
 use m2dm_core::kinematics_tensor::recover_from_ric;
 use m2dm_core::normalize::MeanStd;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
+use m2dm_core::run::{
+    Checkpoint, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, train_loop,
+};
 use m2dm_core::{DatasetKind, Features, MotionLayout};
 use serde::{Deserialize, Serialize};
 
 use crate::{CodebookUsage, Error, VqVae, VqVaeConfig};
 
 pub use m2dm_core::run::MODEL_FILE;
-use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 
 /// Everything a VQ-VAE training run depends on; saved as `RUN/config.json` before the first step.
 ///
@@ -152,19 +153,12 @@ impl VqTrainConfig {
         if self.batch_size == 0 {
             return bad("batch_size", "0".into(), "must be at least 1");
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", self.lr.to_string(), "must be positive");
-        }
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
             return bad("weight_decay", self.weight_decay.to_string(), "must be non-negative");
         }
-        for (field, v) in
-            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)]
-        {
-            if v == 0 {
-                return bad(field, "0".into(), "must be at least 1");
-            }
-        }
+        let every =
+            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)];
+        check_schedule(self.lr, &every)?;
         Ok(())
     }
 }
@@ -244,22 +238,13 @@ use burn::tensor::ElementConversion as _;
 /// What [`train`] reached.
 pub type TrainSummary = m2dm_core::run::TrainSummary<Validation>;
 
-/// One line of `log.jsonl`.
+/// The figures of a logged training step.
 #[derive(Serialize)]
-struct LogEntry<'a> {
-    step: u64,
-    kind: &'a str,
-    lr: f64,
+struct StepFigures {
     #[serde(flatten)]
-    losses: Option<crate::VqLossValues>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    codes_used: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    perplexity: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    steps_per_second: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    validation: Option<Validation>,
+    losses: crate::VqLossValues,
+    codes_used: usize,
+    perplexity: f64,
 }
 
 /// Random valid-token latents of `out`, `n` of them (with repetition when there are fewer).
@@ -302,6 +287,130 @@ struct TrainerState {
     last_used: Vec<u64>,
 }
 
+/// The VQ-VAE's part of the training loop ([`m2dm_core::run::train_loop`]): its batches, its loss, the
+/// codebook's data initialisation and dead-code restarts, and its validation.
+struct VqTrainer<'a, B: AutodiffBackend> {
+    config: &'a VqTrainConfig,
+    batcher: Batcher<'a>,
+    val_data: &'a MotionDataset,
+    stats: &'a MeanStd,
+    device: &'a B::Device,
+    /// The trainer's ChaCha8 stream (codebook init, dead-code restarts).
+    rng: rand_chacha::ChaCha8Rng,
+    /// Last step each code was used (dead-code restart).
+    last_used: Vec<u64>,
+    /// Codes to restart after this step's optimiser step, with their new vectors.
+    restart: Option<(Vec<usize>, Tensor<B, 2>)>,
+}
+
+impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
+    type Model = VqVae<B>;
+    type Figures = StepFigures;
+    type Validation = Validation;
+    type Error = Error;
+    const LABEL: &'static str = "train vq";
+
+    fn begin(&mut self, model: VqVae<B>, step: u64) -> Result<VqVae<B>, Error> {
+        if step > 0 || self.config.codebook_init != CodebookInit::Data {
+            return Ok(model);
+        }
+        let mut batch = self.batcher.batch_at_step(0).ok_or(Error::Empty("no training batch"))?;
+        let x = batch_tensor::<B>(&mut batch, self.device);
+        let out = model.forward(x, &batch.lengths)?;
+        let k = model.codebook_size();
+        let vectors = sample_latents(&out, k, &mut self.rng)?.detach();
+        let codes: Vec<usize> = (0..k).collect();
+        model.restart_codes(&codes, vectors)
+    }
+
+    fn loss(&mut self, model: &VqVae<B>, step: u64, log: bool) -> Result<StepLoss<B, StepFigures>, Error> {
+        let mut batch = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
+        let x = batch_tensor::<B>(&mut batch, self.device);
+        let out = model.forward(x, &batch.lengths)?;
+        let figures = if log {
+            let usage = CodebookUsage::from_ids(out.ids()?.into_iter().flatten(), model.codebook_size())?;
+            Some(StepFigures {
+                losses: out.losses.values(),
+                codes_used: usage.codes_used(),
+                perplexity: usage.perplexity(),
+            })
+        } else {
+            None
+        };
+        if let Some(DeadCodeRestart { every }) = self.config.dead_code_restart {
+            for id in out.ids()?.into_iter().flatten() {
+                self.last_used[id] = step + 1;
+            }
+            let last_used = &self.last_used;
+            let dead: Vec<usize> = (0..last_used.len()).filter(|&k| step + 1 - last_used[k] >= every).collect();
+            if !dead.is_empty() {
+                let vectors = sample_latents(&out, dead.len(), &mut self.rng)?.detach();
+                self.restart = Some((dead, vectors));
+            }
+        }
+        Ok(StepLoss { loss: out.losses.total, figures })
+    }
+
+    fn after_step(&mut self, model: VqVae<B>, done: u64, run: &RunDir) -> Result<VqVae<B>, Error> {
+        let Some((dead, vectors)) = self.restart.take() else { return Ok(model) };
+        for &k in &dead {
+            self.last_used[k] = done;
+        }
+        run.log(&serde_json::json!({"step": done, "kind": "dead_code_restart", "codes": dead.len()}))?;
+        model.restart_codes(&dead, vectors)
+    }
+
+    fn describe(&self, f: &StepFigures) -> String {
+        format!(
+            "loss {:.4} rec {:.4} codes {} ppl {:.1}",
+            f.losses.total, f.losses.reconstruction, f.codes_used, f.perplexity
+        )
+    }
+
+    fn validate(&mut self, model: &VqVae<B::InnerBackend>, _step: u64) -> Result<Validation, Error> {
+        let c = self.config;
+        validate(model, self.val_data, self.stats, c.batch_size, c.val_batches, self.device)
+    }
+
+    fn describe_validation(&self, step: u64, v: &Validation) -> String {
+        format!(
+            "step {step}: val reconstruction {:.4}, MPJPE {:.1} mm, codes used {}/{}, perplexity {:.1}",
+            v.reconstruction, v.mpjpe_mm, v.codes_used, self.config.model.codebook_size, v.perplexity
+        )
+    }
+
+    fn state(&self) -> Result<serde_json::Value, Error> {
+        let state =
+            TrainerState { rng_word_pos: self.rng.get_word_pos().to_string(), last_used: self.last_used.clone() };
+        serde_json::to_value(state).map_err(|e| Error::Core(m2dm_core::Error::invalid("trainer state", e.to_string())))
+    }
+
+    fn restore(&mut self, state: &serde_json::Value, ckpt: &Checkpoint) -> Result<(), Error> {
+        let bad = |problem: String| Error::Core(m2dm_core::Error::invalid(ckpt.dir.display().to_string(), problem));
+        let state: TrainerState =
+            serde_json::from_value(state.clone()).map_err(|e| bad(format!("bad trainer state: {e}")))?;
+        self.rng.set_word_pos(state.rng_word_pos.parse().map_err(|_| bad("bad rng_word_pos".into()))?);
+        if state.last_used.len() == self.last_used.len() {
+            self.last_used = state.last_used;
+        }
+        Ok(())
+    }
+}
+
+impl VqTrainConfig {
+    /// The loop's schedule: steps, warm-up, logging, validation and checkpoints.
+    pub fn loop_schedule(&self) -> Schedule {
+        Schedule {
+            steps: self.steps,
+            warmup: Warmup { lr: self.lr, steps: self.warmup_steps },
+            seed: self.seed,
+            log_every: self.log_every,
+            val_every: self.val_every,
+            checkpoint_every: self.checkpoint_every,
+        }
+    }
+}
+
 /// Train (or resume) a VQ-VAE in `run`.
 ///
 /// `run` must have been created with `config` (see [`RunDir::create`]); when it holds a checkpoint,
@@ -322,38 +431,12 @@ pub fn train<B: AutodiffBackend>(
     let started = Instant::now();
     train_data.stats().save(run.path())?;
     B::seed(device, config.seed);
-    let mut model: VqVae<B> = config.model.init(device)?;
-    let mut optim = AdamConfig::new()
+    let model: VqVae<B> = config.model.init(device)?;
+    let optim = AdamConfig::new()
         .with_beta_1(0.9)
         .with_beta_2(0.999)
         .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
         .init::<B, VqVae<B>>();
-    let mut step = 0u64;
-    let mut rng = {
-        use rand::SeedableRng;
-        rand_chacha::ChaCha8Rng::seed_from_u64(config.seed)
-    };
-    let mut last_used = vec![0u64; config.model.codebook_size];
-    if let Some(ckpt) = run.load_checkpoint()? {
-        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
-        model = model.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
-        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
-        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
-        step = ckpt.state.step;
-        let extra: TrainerState = serde_json::from_value(ckpt.state.extra.clone()).map_err(|e| {
-            Error::Core(m2dm_core::Error::invalid(ckpt.dir.display().to_string(), format!("bad trainer state: {e}")))
-        })?;
-        rng.set_word_pos(
-            extra.rng_word_pos.parse().map_err(|_| {
-                Error::Core(m2dm_core::Error::invalid(ckpt.dir.display().to_string(), "bad rng_word_pos"))
-            })?,
-        );
-        if extra.last_used.len() == last_used.len() {
-            last_used = extra.last_used;
-        }
-        progress.note(&format!("resuming {} at step {step}", run.path().display()));
-    }
-    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
     let batcher = Batcher::new(train_data, config.batch_size, config.seed)?
         .crop(config.window)?
         .drop_last(train_data.len() >= config.batch_size);
@@ -363,135 +446,18 @@ pub fn train<B: AutodiffBackend>(
             reason: format!("= {}: no training item is that long", config.window),
         });
     }
-    let warmup = Warmup { lr: config.lr, steps: config.warmup_steps };
-    if step == 0 && config.codebook_init == CodebookInit::Data {
-        let mut batch = batcher.batch_at_step(0).ok_or(Error::Empty("no training batch"))?;
-        let x = batch_tensor::<B>(&mut batch, device);
-        let out = model.forward(x, &batch.lengths)?;
-        let k = model.codebook_size();
-        let vectors = sample_latents(&out, k, &mut rng)?.detach();
-        let codes: Vec<usize> = (0..k).collect();
-        model = model.restart_codes(&codes, vectors)?;
-    }
-    let save = |model: &VqVae<B>, optim: &_, step: u64, rng: &rand_chacha::ChaCha8Rng, last_used: &[u64]| {
-        let files = [
-            (CKPT_MODEL, record_to_bytes::<B, _>(model.clone().into_record())?),
-            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<VqVae<B>, B>::to_record(optim))?),
-        ];
-        let extra = TrainerState { rng_word_pos: rng.get_word_pos().to_string(), last_used: last_used.to_vec() };
-        let extra = serde_json::to_value(extra)
-            .map_err(|e| Error::Core(m2dm_core::Error::invalid("trainer state", e.to_string())))?;
-        run.save_checkpoint(&CheckpointState { step, extra }, &files).map_err(Error::from)
+    let mut trainer = VqTrainer::<B> {
+        config,
+        batcher,
+        val_data,
+        stats: train_data.stats(),
+        device,
+        rng: rand::SeedableRng::seed_from_u64(config.seed),
+        last_used: vec![0; config.model.codebook_size],
+        restart: None,
     };
-    let first = step;
-    progress.start("train vq", step, config.steps);
-    let mut window_start = Instant::now();
-    let mut window_steps = 0u64;
-    let mut last_val = None;
-    while step < end {
-        B::seed(device, step_seed(config.seed, step));
-        let Some(mut batch) = batcher.batch_at_step(step) else { break };
-        let x = batch_tensor::<B>(&mut batch, device);
-        let out = model.forward(x, &batch.lengths)?;
-        let lr = warmup.at(step);
-        let log_now = (step + 1).is_multiple_of(config.log_every);
-        let logged = if log_now {
-            Some((
-                out.losses.values(),
-                CodebookUsage::from_ids(out.ids()?.into_iter().flatten(), model.codebook_size())?,
-            ))
-        } else {
-            None
-        };
-        let restart = match config.dead_code_restart {
-            Some(DeadCodeRestart { every }) => {
-                for id in out.ids()?.into_iter().flatten() {
-                    last_used[id] = step + 1;
-                }
-                let dead: Vec<usize> = (0..last_used.len()).filter(|&k| step + 1 - last_used[k] >= every).collect();
-                if dead.is_empty() {
-                    None
-                } else {
-                    Some((dead.clone(), sample_latents(&out, dead.len(), &mut rng)?.detach()))
-                }
-            }
-            None => None,
-        };
-        let grads = GradientsParams::from_grads(out.losses.total.backward(), &model);
-        model = optim.step(lr, model, grads);
-        step += 1;
-        if let Some((dead, vectors)) = restart {
-            for &k in &dead {
-                last_used[k] = step;
-            }
-            run.log(&serde_json::json!({"step": step, "kind": "dead_code_restart", "codes": dead.len()}))?;
-            model = model.restart_codes(&dead, vectors)?;
-        }
-        window_steps += 1;
-        if let Some((losses, usage)) = logged {
-            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
-            window_start = Instant::now();
-            window_steps = 0;
-            run.log(&LogEntry {
-                step,
-                kind: "train",
-                lr,
-                losses: Some(losses),
-                codes_used: Some(usage.codes_used()),
-                perplexity: Some(usage.perplexity()),
-                steps_per_second: Some(rate),
-                validation: None,
-            })?;
-            progress.step(
-                step,
-                &format!(
-                    "loss {:.4} rec {:.4} codes {} ppl {:.1}",
-                    losses.total,
-                    losses.reconstruction,
-                    usage.codes_used(),
-                    usage.perplexity()
-                ),
-            );
-        } else {
-            progress.step(step, "");
-        }
-        if step.is_multiple_of(config.val_every) || step == config.steps {
-            let v =
-                validate(&model.valid(), val_data, train_data.stats(), config.batch_size, config.val_batches, device)?;
-            run.log(&LogEntry {
-                step,
-                kind: "val",
-                lr,
-                losses: None,
-                codes_used: None,
-                perplexity: None,
-                steps_per_second: None,
-                validation: Some(v),
-            })?;
-            progress.note(&format!(
-                "step {step}: val reconstruction {:.4}, MPJPE {:.1} mm, codes used {}/{}, perplexity {:.1}",
-                v.reconstruction,
-                v.mpjpe_mm,
-                v.codes_used,
-                model.codebook_size(),
-                v.perplexity
-            ));
-            last_val = Some(v);
-        }
-        if step.is_multiple_of(config.checkpoint_every) || step == end {
-            save(&model, &optim, step, &rng, &last_used)?;
-        }
-    }
-    progress.finish();
-    let validation = match last_val {
-        Some(v) => v,
-        None => validate(&model.valid(), val_data, train_data.stats(), config.batch_size, config.val_batches, device)?,
-    };
-    if step >= config.steps {
-        let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
-        run.write_file(MODEL_FILE, &bytes)?;
-    }
-    Ok(TrainSummary { steps: step, new_steps: step - first, validation, seconds: started.elapsed().as_secs_f64() })
+    let at = LoopRun { run, stop_after, started };
+    train_loop(&mut trainer, model, optim, &config.loop_schedule(), at, device, progress)
 }
 
 /// A trained VQ-VAE loaded from a run directory: its config, model and normalisation statistics.
@@ -573,22 +539,7 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedVq
     let config: VqTrainConfig = run.config()?;
     config.validate()?;
     let stats = MeanStd::load(path, &config.dataset.layout())?;
-    let final_model = path.join(MODEL_FILE);
-    let (bytes, what) = if final_model.is_file() {
-        let bytes = std::fs::read(&final_model)
-            .map_err(|source| Error::Core(m2dm_core::Error::Read { path: final_model.clone(), source }))?;
-        (bytes, final_model.display().to_string())
-    } else {
-        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
-            Error::Core(m2dm_core::Error::invalid(
-                path.display().to_string(),
-                "holds neither model.mpk nor a checkpoint",
-            ))
-        })?;
-        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
-    };
-    let model = config.model.init::<B>(device)?;
-    let model = model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    let model = run.load_model(config.model.init::<B>(device)?, device)?;
     Ok(TrainedVq { config, model, stats })
 }
 

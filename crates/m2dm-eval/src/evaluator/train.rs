@@ -20,14 +20,16 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::module::{AutodiffModule, Module, Param};
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::module::{Module, Param};
+use burn::optim::AdamConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{Batch, Batcher, MotionDataset};
 use m2dm_core::normalize::MeanStd;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, record_from_bytes, record_to_bytes, step_seed};
+use m2dm_core::run::{
+    LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
+};
 
 /// Mixed into the seed so that the evaluator's step seeds differ from the other trainers' for the same seed.
 const STEP_SALT: u64 = 0xE7A1_0000_0000_0000;
@@ -40,7 +42,6 @@ use super::{Evaluator, EvaluatorError, EvaluatorSource};
 use crate::{Embeddings, MatchingScores, R_PRECISION_BATCH, matching_scores};
 
 pub use m2dm_core::run::MODEL_FILE;
-use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 /// The word list of a run.
 pub const WORDS_FILE: &str = "words.json";
 
@@ -113,6 +114,19 @@ impl EvaluatorTrainConfig {
         }
     }
 
+    /// The loop's schedule: a constant learning rate (no warm-up, as Guo et al.), logging, validation and
+    /// checkpoints. Steps are seeded apart from the other trainers' (`seed ^ STEP_SALT`).
+    pub fn loop_schedule(&self) -> Schedule {
+        Schedule {
+            steps: self.steps,
+            warmup: Warmup { lr: self.lr, steps: 0 },
+            seed: self.seed ^ STEP_SALT,
+            log_every: self.log_every,
+            val_every: self.val_every,
+            checkpoint_every: self.checkpoint_every,
+        }
+    }
+
     /// A small evaluator that trains on a CPU in minutes ([`EvaluatorConfig::small`]).
     pub fn small(kind: DatasetKind) -> Self {
         EvaluatorTrainConfig {
@@ -147,19 +161,13 @@ impl EvaluatorTrainConfig {
         if self.batch_size < 2 {
             return bad("batch_size", format!("= {}; negatives need at least 2 items", self.batch_size));
         }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad("lr", format!("= {} must be positive", self.lr));
-        }
         if !(self.negative_margin > 0.0 && self.negative_margin.is_finite()) {
             return bad("negative_margin", format!("= {} must be positive", self.negative_margin));
         }
-        for (field, v) in
-            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)]
-        {
-            if v == 0 {
-                return bad(field, "must be positive".into());
-            }
-        }
+        let every =
+            [("log_every", self.log_every), ("val_every", self.val_every), ("checkpoint_every", self.checkpoint_every)];
+        check_schedule(self.lr, &every)
+            .map_err(|b| EvaluatorError::InvalidConfig { field: b.field, reason: b.reason })?;
         if let WordVectors::Learned { min_count: 0 } = self.word_vectors {
             return bad("word_vectors.min_count", "must be positive".into());
         }
@@ -178,20 +186,12 @@ pub struct Validation {
     pub pairs: usize,
 }
 
+/// The figures of a logged training step.
 #[derive(Serialize)]
-struct LogEntry {
-    step: u64,
-    kind: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    loss: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    loss_pos: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    loss_neg: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    steps_per_second: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    validation: Option<Validation>,
+struct StepFigures {
+    loss: f64,
+    loss_pos: f64,
+    loss_neg: f64,
 }
 
 /// What a training call did.
@@ -317,21 +317,7 @@ pub fn train<B: AutodiffBackend>(
             Tensor::<B, 2>::from_data(TensorData::new(vectors, [vocabulary.len(), config.model.dim_word]), device);
         nets.word_vectors.weight = Param::from_tensor(table);
     }
-    let frozen_words = matches!(config.word_vectors, WordVectors::Glove { .. });
-    let mut optim = AdamConfig::new().init::<B, EvaluatorNets<B>>();
-    let mut step = 0u64;
-    if let Some(ckpt) = run.load_checkpoint()? {
-        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
-        nets = nets.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
-        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
-        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
-        step = ckpt.state.step;
-        progress.note(&format!("resuming {} at step {step}", run.path().display()));
-    }
-    if frozen_words {
-        nets.word_vectors = nets.word_vectors.no_grad();
-    }
-    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
+    let optim = AdamConfig::new().init::<B, EvaluatorNets<B>>();
     let batcher = Batcher::new(train_data, config.batch_size, config.seed)?.drop_last(true);
     if batcher.batches_per_epoch() == 0 {
         return Err(EvaluatorError::InvalidConfig {
@@ -339,94 +325,83 @@ pub fn train<B: AutodiffBackend>(
             reason: format!("= {}, but the training split has {} items", config.batch_size, train_data.len()),
         });
     }
-    let save = |nets: &EvaluatorNets<B>, optim: &_, step: u64| -> Result<(), EvaluatorError> {
-        let files = [
-            (CKPT_MODEL, record_to_bytes::<B, _>(nets.clone().into_record())?),
-            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<EvaluatorNets<B>, B>::to_record(optim))?),
-        ];
-        Ok(run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files)?)
-    };
-    let first = step;
-    progress.start("train evaluator", step, config.steps);
-    let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
-    let mut last_val = None;
-    let margin = config.negative_margin;
-    while step < end {
-        B::seed(device, step_seed(config.seed ^ STEP_SALT, step));
-        let Some(mut batch) = batcher.batch_at_step(step) else { break };
+    let mut trainer = EvaluatorTrainer { config, vocabulary: &vocabulary, batcher, val_data, device };
+    let at = LoopRun { run, stop_after, started };
+    train_loop(&mut trainer, nets, optim, &config.loop_schedule(), at, device, progress)
+}
+
+/// The evaluator's part of the training loop ([`m2dm_core::run::train_loop`]): its batches, the contrastive loss
+/// with shifted negatives, and R-Precision and MM-Dist on the validation split.
+struct EvaluatorTrainer<'a, B: AutodiffBackend> {
+    config: &'a EvaluatorTrainConfig,
+    vocabulary: &'a WordVocabulary,
+    batcher: Batcher<'a>,
+    val_data: &'a MotionDataset,
+    device: &'a B::Device,
+}
+
+impl<B: AutodiffBackend> Trainer<B> for EvaluatorTrainer<'_, B> {
+    type Model = EvaluatorNets<B>;
+    type Figures = StepFigures;
+    type Validation = Validation;
+    type Error = EvaluatorError;
+    const LABEL: &'static str = "train evaluator";
+
+    fn begin(&mut self, mut nets: EvaluatorNets<B>, _step: u64) -> Result<EvaluatorNets<B>, EvaluatorError> {
+        if matches!(self.config.word_vectors, WordVectors::Glove { .. }) {
+            nets.word_vectors = nets.word_vectors.no_grad();
+        }
+        Ok(nets)
+    }
+
+    fn loss(
+        &mut self,
+        nets: &EvaluatorNets<B>,
+        step: u64,
+        log: bool,
+    ) -> Result<StepLoss<B, StepFigures>, EvaluatorError> {
+        let (config, device) = (self.config, self.device);
+        let mut batch = self.batcher.batch_at_step(step).ok_or(EvaluatorError::InvalidConfig {
+            field: "batch_size",
+            reason: format!("= {}: no training batch", config.batch_size),
+        })?;
         let b = batch.len();
         let shift =
             rand_chacha::ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 1 ^ STEP_SALT, step)).random_range(1..b);
-        let (text, motion) = embed_batch(&nets, &vocabulary, &config.model, &mut batch, device);
+        let (text, motion) = embed_batch(nets, self.vocabulary, &config.model, &mut batch, device);
         let order: Vec<i64> = (0..b).map(|i| ((i + shift) % b) as i64).collect();
         let order = Tensor::<B, 1, burn::tensor::Int>::from_data(TensorData::new(order, [b]), device);
         let negatives = motion.clone().select(0, order);
+        let margin = config.negative_margin;
         let loss_pos = pairwise_distance(text.clone(), motion).powi_scalar(2).mean();
         let loss_neg = pairwise_distance(text, negatives).neg().add_scalar(margin).clamp_min(0.0).powi_scalar(2).mean();
         let loss = loss_pos.clone() + loss_neg.clone();
-        let log_now = (step + 1).is_multiple_of(config.log_every);
-        let logged = if log_now {
+        let figures = log.then(|| {
             let v = |t: &Tensor<B, 1>| t.clone().into_data().iter::<f32>().next().map_or(f64::NAN, f64::from);
-            Some((v(&loss), v(&loss_pos), v(&loss_neg)))
-        } else {
-            None
-        };
-        let grads = GradientsParams::from_grads(loss.backward(), &nets);
-        nets = optim.step(config.lr, nets, grads);
-        step += 1;
-        window_steps += 1;
-        if let Some((loss, pos, neg)) = logged {
-            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
-            (window_start, window_steps) = (Instant::now(), 0);
-            run.log(&LogEntry {
-                step,
-                kind: "train",
-                loss: Some(loss),
-                loss_pos: Some(pos),
-                loss_neg: Some(neg),
-                steps_per_second: Some(rate),
-                validation: None,
-            })?;
-            progress.step(step, &format!("loss {loss:.3} (pos {pos:.3}, neg {neg:.3})"));
-        } else {
-            progress.step(step, "");
-        }
-        if step.is_multiple_of(config.val_every) || step == config.steps {
-            let v =
-                validate(&nets.valid(), &vocabulary, &config.model, val_data, config.val_batches, config.seed, device)?;
-            run.log(&LogEntry {
-                step,
-                kind: "val",
-                loss: None,
-                loss_pos: None,
-                loss_neg: None,
-                steps_per_second: None,
-                validation: Some(v),
-            })?;
-            progress.note(&format!(
-                "step {step}: val R-precision {:.3} {:.3} {:.3} (chance {:.3}), MM-Dist {:.3}",
-                v.r_precision[0],
-                v.r_precision[1],
-                v.r_precision[2],
-                1.0 / R_PRECISION_BATCH as f64,
-                v.mm_dist
-            ));
-            last_val = Some(v);
-        }
-        if step.is_multiple_of(config.checkpoint_every) || step == end {
-            save(&nets, &optim, step)?;
-        }
+            StepFigures { loss: v(&loss), loss_pos: v(&loss_pos), loss_neg: v(&loss_neg) }
+        });
+        Ok(StepLoss { loss, figures })
     }
-    progress.finish();
-    let validation = match last_val {
-        Some(v) => v,
-        None => validate(&nets.valid(), &vocabulary, &config.model, val_data, config.val_batches, config.seed, device)?,
-    };
-    if step >= config.steps {
-        let bytes = record_to_bytes::<B::InnerBackend, _>(nets.valid().into_record())?;
-        run.write_file(MODEL_FILE, &bytes)?;
+
+    fn describe(&self, f: &StepFigures) -> String {
+        format!("loss {:.3} (pos {:.3}, neg {:.3})", f.loss, f.loss_pos, f.loss_neg)
     }
-    Ok(TrainSummary { steps: step, new_steps: step - first, validation, seconds: started.elapsed().as_secs_f64() })
+
+    fn validate(&mut self, nets: &EvaluatorNets<B::InnerBackend>, _step: u64) -> Result<Validation, EvaluatorError> {
+        let c = self.config;
+        validate(nets, self.vocabulary, &c.model, self.val_data, c.val_batches, c.seed, self.device)
+    }
+
+    fn describe_validation(&self, step: u64, v: &Validation) -> String {
+        format!(
+            "step {step}: val R-precision {:.3} {:.3} {:.3} (chance {:.3}), MM-Dist {:.3}",
+            v.r_precision[0],
+            v.r_precision[1],
+            v.r_precision[2],
+            1.0 / R_PRECISION_BATCH as f64,
+            v.mm_dist
+        )
+    }
 }
 
 /// Load an evaluator trained by [`train`]: `RUN/model.mpk`, or its last checkpoint when unfinished.
@@ -441,18 +416,6 @@ pub fn load_trained<B: Backend>(dir: &Path, device: &B::Device) -> Result<Evalua
     config.validate()?;
     let stats = MeanStd::load(dir, &config.dataset.layout())?;
     let vocabulary = WordVocabulary::load(&dir.join(WORDS_FILE))?;
-    let final_model = dir.join(MODEL_FILE);
-    let (bytes, what) = if final_model.is_file() {
-        let bytes = std::fs::read(&final_model)
-            .map_err(|source| m2dm_core::Error::Read { path: final_model.clone(), source })?;
-        (bytes, final_model.display().to_string())
-    } else {
-        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
-            m2dm_core::Error::invalid(dir.display().to_string(), "holds neither model.mpk nor a checkpoint")
-        })?;
-        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
-    };
-    let nets = config.model.init::<B>(vocabulary.len(), device);
-    let nets = nets.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    let nets = run.load_model(config.model.init::<B>(vocabulary.len(), device), device)?;
     Ok(Evaluator { config: config.model, nets, vocabulary, stats, source: EvaluatorSource::Trained(dir.to_path_buf()) })
 }

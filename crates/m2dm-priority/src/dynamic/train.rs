@@ -21,12 +21,14 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::module::{AutodiffModule, Module};
-use burn::optim::{AdamConfig, GradientsParams, Optimizer, grad_clipping::GradientClippingConfig};
+use burn::optim::{AdamConfig, grad_clipping::GradientClippingConfig};
 use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
-use m2dm_core::run::{CheckpointState, Progress, RunDir, Warmup, record_from_bytes, record_to_bytes, step_seed};
+use m2dm_core::run::{
+    LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -38,7 +40,6 @@ use crate::{Error, Measure, Method, Priorities};
 
 /// The final policy of a run is [`MODEL_FILE`].
 pub use m2dm_core::run::MODEL_FILE;
-use m2dm_core::run::{CHECKPOINT_MODEL_FILE as CKPT_MODEL, CHECKPOINT_OPTIMIZER_FILE as CKPT_OPTIM};
 /// The final evaluation of a run.
 pub const EVALUATION_FILE: &str = "evaluation.json";
 /// Rows of one inference batch of the policy.
@@ -127,24 +128,18 @@ impl DynamicConfig {
                 format!("= {} must be at least 2 (the baseline is the other rollouts)", self.rollouts),
             );
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", format!("= {} must be positive", self.lr));
-        }
         if !(self.entropy_weight.is_finite() && self.entropy_weight >= 0.0) {
             return bad("entropy_weight", format!("= {} must be non-negative", self.entropy_weight));
         }
         if self.random_orders == 0 {
             return bad("random_orders", "= 0 must be at least 1".into());
         }
-        for (field, v) in [
+        let every = [
             ("log_every", self.log_every),
             ("eval_every", self.eval_every),
             ("checkpoint_every", self.checkpoint_every),
-        ] {
-            if v == 0 {
-                return bad(field, "= 0 must be at least 1".into());
-            }
-        }
+        ];
+        check_schedule(self.lr, &every)?;
         Ok(())
     }
 }
@@ -209,24 +204,13 @@ pub struct DynamicSummary {
     pub seconds: f64,
 }
 
-/// One line of `log.jsonl`.
+/// The figures of a logged training step.
 #[derive(Serialize)]
-struct LogEntry {
-    step: u64,
-    kind: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    lr: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    loss: Option<f64>,
+struct StepFigures {
+    loss: f64,
     /// Mean normalised cumulative error of the sampled episodes.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    cost: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    entropy: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    steps_per_second: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    evaluation: Option<Evaluation>,
+    cost: f64,
+    entropy: f64,
 }
 
 fn check_sequences(what: &str, sequences: &[Vec<usize>], config: &MaskingPolicyConfig) -> Result<(), Error> {
@@ -495,36 +479,51 @@ pub fn train<B: AutodiffBackend, E: ErrorModel + ?Sized>(
     // burn's parameters are lazy, and a copy of an unread one (`valid()`, `clone()`) draws weights of its own: make
     // them concrete first, so that the rollouts of the first step are played by the policy that is trained.
     let fresh = config.policy.init::<B>(device)?.into_record();
-    let mut policy: MaskingPolicy<B> = config.policy.init(device)?.load_record(fresh);
-    let mut optim =
+    let policy: MaskingPolicy<B> = config.policy.init(device)?.load_record(fresh);
+    let optim =
         AdamConfig::new().with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init::<B, MaskingPolicy<B>>();
-    let mut step = 0u64;
-    if let Some(ckpt) = run.load_checkpoint()? {
-        let what = ckpt.dir.join(CKPT_MODEL).display().to_string();
-        policy = policy.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_MODEL)?, device, &what)?);
-        let what = ckpt.dir.join(CKPT_OPTIM).display().to_string();
-        optim = optim.load_record(record_from_bytes::<B, _>(ckpt.read(CKPT_OPTIM)?, device, &what)?);
-        step = ckpt.state.step;
-        progress.note(&format!("resuming {} at step {step}", run.path().display()));
+    let mut trainer = AgentTrainer { config, model, train_data, eval_data, baselines: &baselines, device };
+    let at = LoopRun { run, stop_after, started };
+    let summary = train_loop(&mut trainer, policy, optim, &config.loop_schedule(), at, device, progress)?;
+    if summary.steps >= config.steps {
+        let json = serde_json::to_string_pretty(&summary.validation)
+            .map_err(|e| m2dm_core::Error::invalid(EVALUATION_FILE, e.to_string()))?;
+        write_atomic(&run.path().join(EVALUATION_FILE), json.as_bytes())?;
     }
-    let save = |policy: &MaskingPolicy<B>, optim: &_, step: u64| {
-        let files = [
-            (CKPT_MODEL, record_to_bytes::<B, _>(policy.clone().into_record())?),
-            (CKPT_OPTIM, record_to_bytes::<B, _>(Optimizer::<MaskingPolicy<B>, B>::to_record(optim))?),
-        ];
-        run.save_checkpoint(&CheckpointState { step, extra: serde_json::Value::Null }, &files).map_err(Error::from)
-    };
-    let end = stop_after.map_or(config.steps, |s| s.min(config.steps));
-    let warmup = Warmup { lr: config.lr, steps: config.warmup_steps };
-    let first = step;
-    progress.start("priority dynamic", step, config.steps);
-    let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
-    let mut last_eval = None;
-    while step < end {
-        B::seed(device, step_seed(config.seed, step));
+    Ok(DynamicSummary {
+        steps: summary.steps,
+        new_steps: summary.new_steps,
+        evaluation: summary.validation,
+        seconds: summary.seconds,
+    })
+}
+
+/// The masking agent's part of the training loop ([`m2dm_core::run::train_loop`]): episodes played by the
+/// policy, the REINFORCE loss with the other rollouts as baseline and an entropy bonus, and the held-out
+/// evaluation against the random and greedy orders.
+struct AgentTrainer<'a, B: AutodiffBackend, E: ?Sized> {
+    config: &'a DynamicConfig,
+    model: &'a E,
+    train_data: &'a [Vec<usize>],
+    eval_data: &'a [Vec<usize>],
+    baselines: &'a Baselines,
+    device: &'a B::Device,
+}
+
+impl<B: AutodiffBackend, E: ErrorModel + ?Sized> Trainer<B> for AgentTrainer<'_, B, E> {
+    type Model = MaskingPolicy<B>;
+    type Figures = StepFigures;
+    type Validation = Evaluation;
+    type Error = Error;
+    const LABEL: &'static str = "priority dynamic";
+    const VALIDATION_KIND: &'static str = "eval";
+    const VALIDATION_KEY: &'static str = "evaluation";
+
+    fn loss(&mut self, policy: &MaskingPolicy<B>, step: u64, log: bool) -> Result<StepLoss<B, StepFigures>, Error> {
+        let (config, train_data, device) = (self.config, self.train_data, self.device);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0x0d1a_a5e5, step));
         let picks: Vec<usize> = (0..config.batch_size).map(|_| rng.random_range(0..train_data.len())).collect();
-        let rollouts = play(&policy.valid(), model, train_data, &picks, config.rollouts, &mut rng, device)?;
+        let rollouts = play(&policy.valid(), self.model, train_data, &picks, config.rollouts, &mut rng, device)?;
         let (advantage, cost) = advantages(&rollouts, config.rollouts);
 
         let rows: Vec<(&[usize], &[bool])> = rollouts
@@ -544,73 +543,46 @@ pub fn train<B: AutodiffBackend, E: ErrorModel + ?Sized>(
         let weights = Tensor::<B, 1>::from_data(TensorData::new(advantage, [n]), device);
         let episodes = rollouts.sequence.len() as f64;
         let loss = (chosen * weights).sum().div_scalar(episodes) - entropy.clone().mul_scalar(config.entropy_weight);
-        let lr = warmup.at(step);
-        let log_now = (step + 1).is_multiple_of(config.log_every);
-        let values = log_now.then(|| {
+        let figures = log.then(|| {
             let scalar = |t: &Tensor<B, 1>| f64::from(t.clone().into_scalar().elem::<f32>());
-            (scalar(&loss), scalar(&entropy))
+            StepFigures { loss: scalar(&loss), cost, entropy: scalar(&entropy) }
         });
-        if let Some((l, _)) = values
-            && !l.is_finite()
+        if let Some(f) = &figures
+            && !f.loss.is_finite()
         {
-            return Err(Error::Episode(format!("the loss is not finite ({l}) at step {}", step + 1)));
+            return Err(Error::Episode(format!("the loss is not finite ({}) at step {}", f.loss, step + 1)));
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &policy);
-        policy = optim.step(lr, policy, grads);
-        step += 1;
-        window_steps += 1;
-        if let Some((l, entropy)) = values {
-            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
-            (window_start, window_steps) = (Instant::now(), 0);
-            run.log(&LogEntry {
-                step,
-                kind: "train",
-                lr: Some(lr),
-                loss: Some(l),
-                cost: Some(cost),
-                entropy: Some(entropy),
-                steps_per_second: Some(rate),
-                evaluation: None,
-            })?;
-            progress.step(step, &format!("cost {cost:.4} entropy {entropy:.3}"));
-        } else {
-            progress.step(step, "");
-        }
-        if step.is_multiple_of(config.eval_every) || step == config.steps {
-            let e = evaluate(&policy.valid(), model, eval_data, &baselines, device)?;
-            run.log(&LogEntry {
-                step,
-                kind: "eval",
-                lr: None,
-                loss: None,
-                cost: None,
-                entropy: None,
-                steps_per_second: None,
-                evaluation: Some(e),
-            })?;
-            progress.note(&format!(
-                "step {step}: held-out cumulative error: agent {:.5}, random {:.5}, greedy {:.5} (agent/greedy {:.3})",
-                e.agent.cumulative, e.random.cumulative, e.greedy.cumulative, e.agent_over_greedy
-            ));
-            last_eval = Some(e);
-        }
-        if step.is_multiple_of(config.checkpoint_every) || step == end {
-            save(&policy, &optim, step)?;
+        Ok(StepLoss { loss, figures })
+    }
+
+    fn describe(&self, f: &StepFigures) -> String {
+        format!("cost {:.4} entropy {:.3}", f.cost, f.entropy)
+    }
+
+    fn validate(&mut self, policy: &MaskingPolicy<B::InnerBackend>, _step: u64) -> Result<Evaluation, Error> {
+        evaluate(policy, self.model, self.eval_data, self.baselines, self.device)
+    }
+
+    fn describe_validation(&self, step: u64, e: &Evaluation) -> String {
+        format!(
+            "step {step}: held-out cumulative error: agent {:.5}, random {:.5}, greedy {:.5} (agent/greedy {:.3})",
+            e.agent.cumulative, e.random.cumulative, e.greedy.cumulative, e.agent_over_greedy
+        )
+    }
+}
+
+impl DynamicConfig {
+    /// The loop's schedule: steps, warm-up, logging, held-out evaluation (`eval_every`) and checkpoints.
+    pub fn loop_schedule(&self) -> Schedule {
+        Schedule {
+            steps: self.steps,
+            warmup: Warmup { lr: self.lr, steps: self.warmup_steps },
+            seed: self.seed,
+            log_every: self.log_every,
+            val_every: self.eval_every,
+            checkpoint_every: self.checkpoint_every,
         }
     }
-    progress.finish();
-    let evaluation = match last_eval {
-        Some(e) => e,
-        None => evaluate(&policy.valid(), model, eval_data, &baselines, device)?,
-    };
-    if step >= config.steps {
-        let bytes = record_to_bytes::<B::InnerBackend, _>(policy.valid().into_record())?;
-        run.write_file(MODEL_FILE, &bytes)?;
-        let json = serde_json::to_string_pretty(&evaluation)
-            .map_err(|e| m2dm_core::Error::invalid(EVALUATION_FILE, e.to_string()))?;
-        write_atomic(&run.path().join(EVALUATION_FILE), json.as_bytes())?;
-    }
-    Ok(DynamicSummary { steps: step, new_steps: step - first, evaluation, seconds: started.elapsed().as_secs_f64() })
 }
 
 /// A trained masking agent loaded from a run directory.
@@ -633,18 +605,7 @@ pub fn load_run<B: Backend>(path: &Path, device: &B::Device) -> Result<TrainedAg
     run.verify_files(MODEL_FILE)?;
     let config: DynamicConfig = run.config()?;
     config.validate()?;
-    let final_model = path.join(MODEL_FILE);
-    let (bytes, what) = if final_model.is_file() {
-        let bytes = std::fs::read(&final_model)
-            .map_err(|source| m2dm_core::Error::Read { path: final_model.clone(), source })?;
-        (bytes, final_model.display().to_string())
-    } else {
-        let ckpt = run.load_checkpoint()?.ok_or_else(|| {
-            m2dm_core::Error::invalid(path.display().to_string(), "holds neither model.mpk nor a checkpoint")
-        })?;
-        (ckpt.read(CKPT_MODEL)?, ckpt.dir.join(CKPT_MODEL).display().to_string())
-    };
-    let policy = config.policy.init::<B>(device)?.load_record(record_from_bytes::<B, _>(bytes, device, &what)?);
+    let policy = run.load_model(config.policy.init::<B>(device)?, device)?;
     Ok(TrainedAgent { config, policy })
 }
 

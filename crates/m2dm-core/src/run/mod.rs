@@ -1,5 +1,6 @@
 //! Training runs on disk: the run directory, its manifest and lock, its configuration, the JSONL log,
-//! atomic checkpoints, and the learning-rate warm-up every trainer shares.
+//! atomic checkpoints, the learning-rate warm-up every trainer shares, and the one training loop
+//! ([`trainer`]) that every trainer fills with its step and its validation.
 //!
 //! A run directory holds:
 //! ```text
@@ -45,6 +46,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::fingerprint;
 use crate::npy::write_atomic;
+
+pub mod trainer;
+
+pub use trainer::{BadField, LoopRun, Schedule, StepLoss, Trainer, check_schedule, train_loop};
 
 /// The configuration file of a run.
 pub const CONFIG_FILE: &str = "config.json";
@@ -452,6 +457,26 @@ impl RunDir {
         let state: CheckpointState =
             serde_json::from_str(&text).map_err(|e| Error::Parse { path, line: e.line(), problem: e.to_string() })?;
         Ok(Some(Checkpoint { state, dir }))
+    }
+
+    /// `model` with the run's trained weights: the final [`MODEL_FILE`], or the last checkpoint's model when the
+    /// run is not finished.
+    ///
+    /// # Errors
+    ///
+    /// When the run holds neither, or the record is damaged or not of this model (the file is named).
+    pub fn load_model<B: Backend, M: burn::module::Module<B>>(&self, model: M, device: &B::Device) -> Result<M> {
+        let final_model = self.path.join(MODEL_FILE);
+        let (bytes, what) = if final_model.is_file() {
+            let bytes = fs::read(&final_model).map_err(|source| Error::Read { path: final_model.clone(), source })?;
+            (bytes, final_model.display().to_string())
+        } else {
+            let ckpt = self
+                .load_checkpoint()?
+                .ok_or_else(|| invalid_at(&self.path, "holds neither model.mpk nor a checkpoint"))?;
+            (ckpt.read(CHECKPOINT_MODEL_FILE)?, ckpt.dir.join(CHECKPOINT_MODEL_FILE).display().to_string())
+        };
+        Ok(model.load_record(record_from_bytes::<B, _>(bytes, device, &what)?))
     }
 }
 
