@@ -154,6 +154,51 @@ pub enum Error {
         #[source]
         source: m2dm_eval::Error,
     },
+    /// A source motion to edit or continue that cannot be used.
+    #[error("the source motion {0}")]
+    Source(String),
+    /// A span to regenerate that cannot be.
+    #[error("span {span} {problem}")]
+    Span {
+        /// The span, frames.
+        span: crate::edit::Span,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A continuation length the prefix cannot be continued to.
+    #[error(
+        "cannot continue a prefix of {prefix} frames to {frames}: the length must be a multiple of {rate} frames, \
+         longer than the prefix"
+    )]
+    Extend {
+        /// The length asked for, frames.
+        frames: usize,
+        /// The prefix's frames of whole tokens.
+        prefix: usize,
+        /// Frames per token.
+        rate: usize,
+    },
+    /// A timeline segment that cannot be generated.
+    #[error("segment {index} ({text:?}) {problem}")]
+    Segment {
+        /// Its place in the timeline, from 1.
+        index: usize,
+        /// Its prompt.
+        text: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A timeline file that cannot be used.
+    #[error("timeline {}: {problem}", path.display())]
+    Timeline {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A timeline without segments.
+    #[error("the timeline has no segment")]
+    EmptyTimeline,
     /// A paraphrase file that is not a map from captions to paraphrases.
     #[error("{}: {problem}", path.display())]
     Paraphrases {

@@ -491,11 +491,35 @@ impl<B: Backend> TrainedVq<B> {
     ///
     /// [`Error::Shape`] for a motion of another width or whose length is not a positive multiple of the rate.
     pub fn reconstruct_motions(&self, motions: &[&Features], device: &B::Device) -> Result<Vec<Features>, Error> {
+        let (x, lengths) = self.normalized_batch(motions, "motion to reconstruct", device)?;
+        let frames = x.dims()[1];
+        let out = self.model.forward(x, &lengths)?;
+        self.cut(out.reconstruction, frames, &lengths)
+    }
+
+    /// The code ids of de-normalised motions, encoded as one batch (each padded to the longest): `frames / rate`
+    /// ids per motion.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for a motion of another width or whose length is not a positive multiple of the rate.
+    pub fn encode_motions(&self, motions: &[&Features], device: &B::Device) -> Result<Vec<Vec<usize>>, Error> {
+        let (x, lengths) = self.normalized_batch(motions, "motion to encode", device)?;
+        self.model.encode_ids(x, &lengths)
+    }
+
+    /// Motions normalised and zero-padded into one `[batch, frames, dim]` tensor, with their lengths.
+    fn normalized_batch(
+        &self,
+        motions: &[&Features],
+        what: &'static str,
+        device: &B::Device,
+    ) -> Result<(Tensor<B, 3>, Vec<usize>), Error> {
         let (dim, rate) = (self.model.feature_dim(), self.model.rate());
         for m in motions {
             if m.dim != dim || m.frames() == 0 || !m.frames().is_multiple_of(rate) {
                 return Err(Error::Shape {
-                    what: "motion to reconstruct",
+                    what,
                     expected: format!("(T, {dim}) with T a positive multiple of {rate}"),
                     got: vec![m.frames(), m.dim],
                 });
@@ -509,9 +533,7 @@ impl<B: Backend> TrainedVq<B> {
             out.copy_from_slice(&m.data);
             self.stats.normalize(out);
         }
-        let t = Tensor::<B, 3>::from_data(TensorData::new(x, [motions.len(), frames, dim]), device);
-        let out = self.model.forward(t, &lengths)?;
-        self.cut(out.reconstruction, frames, &lengths)
+        Ok((Tensor::<B, 3>::from_data(TensorData::new(x, [motions.len(), frames, dim]), device), lengths))
     }
 
     /// Items of a normalised `[batch, frames, dim]` output cut to `lengths` and de-normalised.

@@ -55,6 +55,9 @@ pub struct RenderOptions {
     pub size: u32,
     /// A caption drawn above the figure.
     pub title: Option<String>,
+    /// Captions that replace `title` from a frame on, `(first frame, caption)` in frame order: the current
+    /// prompt of a composed motion. Empty: `title` throughout.
+    pub titles: Vec<(usize, String)>,
     /// How the camera moves.
     pub camera: CameraMode,
     /// Camera azimuth about the vertical, degrees; 0 looks at the body's front (from +Z), 90 from
@@ -76,6 +79,7 @@ impl Default for RenderOptions {
             fps: 20.0,
             size: 480,
             title: None,
+            titles: Vec::new(),
             camera: CameraMode::Follow,
             azimuth_deg: 45.0,
             elevation_deg: 20.0,
@@ -109,6 +113,9 @@ impl RenderOptions {
         }
         if !(self.trail_seconds.is_finite() && self.trail_seconds > 0.0) {
             return Err(Error::invalid("trail seconds", format!("must be positive, got {}", self.trail_seconds)));
+        }
+        if self.titles.windows(2).any(|w| w[1].0 < w[0].0) {
+            return Err(Error::invalid("titles", "must be in frame order"));
         }
         Ok(())
     }
@@ -243,12 +250,11 @@ impl View {
 
 /// Height of the title band, pixels (0 without a title).
 fn title_band(options: &RenderOptions) -> u32 {
-    match &options.title {
-        Some(t) if !t.trim().is_empty() => {
-            let lines = wrap(t, chars_per_line(options)).len() as u32;
-            lines * (options.glyph() + options.glyph() / 4) + options.glyph() / 2
-        }
-        _ => 0,
+    let captions = options.title.iter().chain(options.titles.iter().map(|(_, t)| t));
+    let lines = captions.filter(|t| !t.trim().is_empty()).map(|t| wrap(t, chars_per_line(options)).len()).max();
+    match lines {
+        Some(lines) => lines as u32 * (options.glyph() + options.glyph() / 4) + options.glyph() / 2,
+        None => 0,
     }
 }
 
@@ -369,7 +375,8 @@ struct Scene<'a> {
     grid_step: f64,
     /// Floor rectangle on XZ: `[x0, z0, x1, z1]`, on grid lines.
     floor_rect: [f64; 4],
-    title: Vec<String>,
+    /// The caption's lines from a frame on: `(first frame, lines)`, in frame order.
+    titles: Vec<(usize, Vec<String>)>,
 }
 
 impl Scene<'_> {
@@ -479,11 +486,12 @@ impl Scene<'_> {
             }
         }
 
-        self.draw_title(pm);
+        self.draw_title(pm, t);
     }
 
-    fn draw_title(&self, pm: &mut Pixmap) {
+    fn draw_title(&self, pm: &mut Pixmap, t: usize) {
         use font8x8::UnicodeFonts;
+        let Some((_, title)) = self.titles.iter().rev().find(|(from, _)| *from <= t) else { return };
         let cell = self.options.glyph();
         let scale = cell / 8;
         let size = self.options.size;
@@ -491,7 +499,7 @@ impl Scene<'_> {
         let mut y0 = (cell / 2).max(2);
         let pixels = pm.pixels_mut();
         let Some(ink) = tiny_skia::PremultipliedColorU8::from_rgba(TEXT[0], TEXT[1], TEXT[2], 255) else { return };
-        for line in &self.title {
+        for line in title {
             let n = line.chars().count() as u32;
             let x0 = size.saturating_sub(n * cell) / 2;
             for (i, ch) in line.chars().enumerate() {
@@ -563,8 +571,10 @@ pub fn encode_gif(joints: &Joints, options: &RenderOptions) -> Result<Vec<u8>> {
     let snap = |v: f64, up: bool| if up { (v / step).ceil() * step } else { (v / step).floor() * step };
     let floor_rect =
         [snap(lo[0] - pad, false), snap(lo[1] - pad, false), snap(hi[0] + pad, true), snap(hi[1] + pad, true)];
-    let title = options.title.as_deref().map(|t| wrap(t, chars_per_line(options))).unwrap_or_default();
-    let scene = Scene { joints, skeleton, view, options, grid_step: step, floor_rect, title };
+    let lines = |t: &str| wrap(t, chars_per_line(options));
+    let mut titles: Vec<(usize, Vec<String>)> = options.title.iter().map(|t| (0, lines(t))).collect();
+    titles.extend(options.titles.iter().map(|(f, t)| (*f, lines(t))));
+    let scene = Scene { joints, skeleton, view, options, grid_step: step, floor_rect, titles };
 
     let size = options.size;
     let side = u16::try_from(size).map_err(|_| Error::invalid("size", "too large for a GIF"))?;
@@ -693,5 +703,44 @@ mod tests {
         }
         let gif = encode_gif(&joints, &options).unwrap();
         assert_eq!(&gif[..6], b"GIF89a");
+    }
+
+    /// The regions each frame of a GIF redraws (`left, top, width, height`).
+    fn redrawn(gif: &[u8]) -> Vec<(u16, u16, u16, u16)> {
+        let mut decoder = gif::DecodeOptions::new().read_info(gif).unwrap();
+        let mut out = Vec::new();
+        while let Some(frame) = decoder.read_next_frame().unwrap() {
+            out.push((frame.left, frame.top, frame.width, frame.height));
+        }
+        out
+    }
+
+    /// A caption of `titles` shows from its frame on: a still pose redraws the title band only when it changes.
+    #[test]
+    fn titles_change_at_their_frames() {
+        let skel = Skeleton::t2m();
+        let mut frame = vec![[0.0f64; 3]; skel.len()];
+        for j in 1..skel.len() {
+            let p = skel.parents[j].unwrap();
+            frame[j] = quat::add(frame[p], quat::scale(skel.raw_offsets[j], 0.25));
+        }
+        let still: Vec<[f32; 3]> =
+            (0..4).flat_map(|_| frame.iter().map(|p| [p[0] as f32, p[1] as f32 + 1.0, p[2] as f32])).collect();
+        let joints = Joints::new(22, still).unwrap();
+        let titles = vec![(0, "a person walks".to_owned()), (2, "a person jumps".to_owned())];
+        let options = RenderOptions { size: 96, titles, ..RenderOptions::default() };
+        let frames = redrawn(&encode_gif(&joints, &options).unwrap());
+        let band = title_band(&options) as u16;
+        assert!(band > 0);
+        // A redrawn region reaches into the title band (rows above `band`) only where the caption changes.
+        let in_band = |f: (u16, u16, u16, u16)| f.3 > 1 && f.1 < band;
+        assert!(!in_band(frames[1]), "the title changed at frame 1: {:?}", frames[1]);
+        assert!(in_band(frames[2]), "the new title is not drawn at frame 2: {:?}", frames[2]);
+        assert!(!in_band(frames[3]), "the title changed at frame 3: {:?}", frames[3]);
+        // Without the second caption, frame 2 leaves the band alone too.
+        let options = RenderOptions { titles: options.titles[..1].to_vec(), ..options };
+        assert!(!in_band(redrawn(&encode_gif(&joints, &options).unwrap())[2]));
+        let unordered = RenderOptions { titles: vec![(2, "b".into()), (0, "a".into())], ..RenderOptions::default() };
+        assert!(unordered.validate().is_err());
     }
 }
