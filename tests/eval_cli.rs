@@ -154,6 +154,18 @@ fn train_an_evaluator_and_run_the_protocol() {
     assert_eq!(both["rows"][2]["fid"], report["rows"][2]["fid"], "a second run does not change the first's samples");
     assert!(both["rows"][4]["mmodality"].is_null());
     assert!(both["rows"][4]["fid"]["mean"].as_f64().unwrap() > 0.0);
+    // Composed timelines: a row per run, each item scored on its own segment; the other rows are unchanged.
+    let mut composed = args.to_vec();
+    composed.push("--composed");
+    let with: Value = serde_json::from_str(&stdout(&ok(&composed))).unwrap();
+    let name = report["rows"][2]["name"].as_str().unwrap();
+    assert_eq!(with["rows"][3]["name"], format!("{name} composed"));
+    assert_eq!(with["rows"].as_array().unwrap().len(), 4);
+    for k in 0..3 {
+        assert_eq!(with["rows"][k], report["rows"][k], "row {k}");
+    }
+    let r3 = with["rows"][3]["r_precision"][2]["mean"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&r3) && with["rows"][3]["mmodality"].is_null(), "{}", with["rows"][3]);
     let mut unnamed = two.clone();
     unnamed.truncate(args.len() + 2);
     unnamed.push("--name");

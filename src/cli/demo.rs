@@ -38,6 +38,7 @@ use m2dm_pipeline::protocol::{EvalOptions, Report, evaluate, table};
 
 use crate::backend::{self, Backend};
 use crate::cli::generate::{GenerateArgs, write_samples};
+use crate::cli::output::OutputArgs;
 use crate::cli::priority::{StaticArgs, StaticMeasure, static_priority_file};
 use crate::cli::sampling::SamplingArgs;
 use crate::cli::side_by_side::{Job, run_side_by_side};
@@ -550,6 +551,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         temperature: 1.0,
         generated: true,
         random_tokens: true,
+        composed: false,
         paraphrases: None,
         seed: plan.seed,
     };
@@ -566,13 +568,14 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             model: None,
             text: (*prompt).to_owned(),
             length: None,
+            edit: None,
+            span: None,
+            prefix: None,
             sampling: SamplingArgs { steps: Some(plan.sample_steps), guidance: 1.0, truncation: 1.0, temperature: 1.0 },
             seed: plan.seed + i as u64,
             count: 1,
-            out: samples.join(slug(prompt)),
-            no_render: false,
             // The demo's own folder (checked by `prepare`): its samples are replaced.
-            force: true,
+            output: OutputArgs { out: samples.join(slug(prompt)), no_render: false, gif_size: 480, force: true },
         };
         write_samples(&generator, &args).with_context(|| format!("demo stage 7 (generating {prompt:?})"))?;
     }

@@ -57,6 +57,10 @@ pub struct EvalArgs {
     /// Also score motions decoded from uniformly random tokens (row `random_tokens`).
     #[arg(long)]
     pub random_tokens: bool,
+    /// Also score each run as segments of composed timelines (3 consecutive test items per `m2dm compose`
+    /// timeline, each item scored on its own segment): row `NAME composed`, beside the single-prompt row.
+    #[arg(long, conflicts_with = "no_generated")]
+    pub composed: bool,
     /// A JSON object mapping test captions to paraphrases: the generated rows are sampled from the paraphrase of
     /// each drawn caption and scored against the caption itself. Every drawn caption needs one.
     #[arg(long, value_name = "FILE")]
@@ -101,6 +105,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         temperature: args.sampling.temperature,
         generated: !args.no_generated,
         random_tokens: args.random_tokens,
+        composed: args.composed,
         paraphrases: args.paraphrases.as_deref().map(read_paraphrases).transpose()?,
         seed: args.seed,
     };

@@ -2,7 +2,8 @@
 //!
 //! For each sample it writes, into OUTDIR (or OUTDIR/000, 001, ... with `--count` > 1):
 //! `features.npy` (de-normalised, T×263), `joints.npy` (T×22×3), `tokens.json`, `params.json`, and unless
-//! `--no-render`, `motion.bvh` and `motion.gif`.
+//! `--no-render`, `motion.bvh` and `motion.gif`. With `--edit SRC --span START:END` it regenerates a span of SRC,
+//! with `--prefix SRC --length L` it continues SRC ([`m2dm_pipeline::edit`] says how).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -10,14 +11,15 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use m2dm_core::npy;
+use m2dm_core::{Features, npy};
 use m2dm_pipeline::bundle::model_dir;
-use m2dm_pipeline::{Generator, Motion, SampleConfig};
+use m2dm_pipeline::{Generator, SampleConfig, Span};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
+use crate::cli::output::{GENERATORS, OutputArgs, check_output_dir, write_motion};
 use crate::cli::sampling::SamplingArgs;
-use m2dm_motion_io::export::{bvh, render};
+use crate::cli::values::span;
 
 /// Arguments of `m2dm generate`.
 #[derive(Debug, Args)]
@@ -29,9 +31,20 @@ pub struct GenerateArgs {
     /// What the motion should show, for example "a person walks forward".
     #[arg(long)]
     pub text: String,
-    /// Length in frames (a multiple of the VQ-VAE's rate, 4); without it the model chooses.
+    /// Length in frames (a multiple of the VQ-VAE's rate, 4); without it the model chooses. With --prefix: the
+    /// length of the whole continued motion, which may be longer than the model's longest.
     #[arg(long)]
     pub length: Option<usize>,
+    /// Edit this motion: regenerate the frames of --span from --text and keep the others exactly. A generation
+    /// output folder, a features .npy (T × 263, as `m2dm motion features` or `from-bvh` write) or a BVH file.
+    #[arg(long, requires = "span", conflicts_with_all = ["prefix", "length"])]
+    pub edit: Option<PathBuf>,
+    /// The frames of --edit to regenerate, START:END (multiples of 4, END exclusive), for example 40:80.
+    #[arg(long, requires = "edit", value_parser = span)]
+    pub span: Option<Span>,
+    /// Continue this motion (as --edit takes) to --length frames with motion from --text; its frames are kept.
+    #[arg(long, requires = "length")]
+    pub prefix: Option<PathBuf>,
     /// How to sample.
     #[command(flatten)]
     pub sampling: SamplingArgs,
@@ -41,27 +54,16 @@ pub struct GenerateArgs {
     /// Number of motions; with more than one, they go to numbered sub-folders.
     #[arg(long, default_value_t = 1)]
     pub count: usize,
-    /// Output directory.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Do not write motion.bvh and motion.gif.
-    #[arg(long)]
-    pub no_render: bool,
-    /// Write into --out even when it holds files that are not an earlier `m2dm generate` output (files of the
-    /// same names are replaced).
-    #[arg(long)]
-    pub force: bool,
+    /// Where the motion goes.
+    #[command(flatten)]
+    pub output: OutputArgs,
 }
 
-/// `params.json`'s `generator`: what marks a folder as a generation output, which a later `generate` may replace.
-const GENERATOR: &str = "m2dm generate";
-
-/// The files a generation writes into its folder.
-const OUTPUT_FILES: [&str; 6] =
-    ["features.npy", "joints.npy", "tokens.json", "params.json", "motion.bvh", "motion.gif"];
+/// `params.json`'s `generator` of this command.
+const GENERATOR: &str = GENERATORS[0];
 
 /// `params.json`: what produced a sample.
-#[derive(Clone, Copy, Serialize)]
+#[derive(Clone, Serialize)]
 struct Params<'a> {
     generator: &'static str,
     text: &'a str,
@@ -78,87 +80,52 @@ struct Params<'a> {
     text_encoder: &'a str,
     model: &'a str,
     backend: &'static str,
+    /// The motion edited (`--edit`) or continued (`--prefix`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    source: Option<String>,
+    /// The regenerated frames of an edit, `START:END`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    span: Option<String>,
+    /// The frames of a continuation kept from its prefix.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    prefix_frames: Option<usize>,
 }
 
-/// `tokens.json`: the sampled ids.
-#[derive(Serialize)]
-struct Tokens<'a> {
-    codebook_size: usize,
-    pad_id: usize,
-    /// The motion's tokens (before the first `[PAD]`).
-    tokens: &'a [u32],
-    /// All positions, `[PAD]` included.
-    ids: &'a [u32],
+/// What a sample is made from.
+enum Mode {
+    /// A new motion.
+    New,
+    /// The source with a span regenerated.
+    Edit { source: Features, span: Span },
+    /// The source continued to `--length` frames.
+    Continue { prefix: Features },
 }
 
-/// Whether `dir` holds what an earlier `m2dm generate` wrote: a `params.json` marked as ours and otherwise only
-/// the files a generation writes, or only numbered sample folders that are each such an output.
-fn is_generation_output(dir: &Path) -> bool {
-    let Ok(entries) = std::fs::read_dir(dir) else { return false };
-    let names: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
-    let marked = std::fs::read_to_string(dir.join("params.json"))
-        .ok()
+/// The caption of a source motion in the GIF: the text of the generation output it comes from, else its file name.
+fn source_caption(path: &Path) -> String {
+    let params = path.is_dir().then(|| std::fs::read_to_string(path.join("params.json")).ok()).flatten();
+    let text = params
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .is_some_and(|v| v["generator"] == GENERATOR);
-    if marked {
-        return names.iter().all(|n| OUTPUT_FILES.contains(&n.as_str()));
-    }
-    !names.is_empty()
-        && names
-            .iter()
-            .all(|n| n.len() == 3 && n.bytes().all(|b| b.is_ascii_digit()) && is_generation_output(&dir.join(n)))
+        .and_then(|v| v["text"].as_str().map(str::to_owned));
+    text.unwrap_or_else(|| path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()))
 }
 
-/// Refuse an `--out` that holds files of the user's: it must not exist, be empty, or be an earlier generation
-/// output, unless `force`.
-fn check_output_dir(out: &Path, force: bool) -> anyhow::Result<()> {
-    if !out.exists() || force {
-        return Ok(());
-    }
-    if !out.is_dir() {
-        bail!("--out {} exists and is not a directory", out.display());
-    }
-    let empty = std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_none();
-    if !empty && !is_generation_output(out) {
-        bail!(
-            "--out {} holds files that `m2dm generate` did not write; choose a new or empty directory, or pass --force \
-             to write into it (files named {} are replaced)",
-            out.display(),
-            OUTPUT_FILES.join(", ")
-        );
-    }
-    Ok(())
-}
-
-/// Write one sample's files into `dir`.
-fn write_sample(
-    generator: &Generator<Backend>,
-    motion: Motion,
-    params: &Params<'_>,
-    dir: &Path,
-    render_files: bool,
-) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let Motion { sampled, features, joints } = motion;
-    let a = features.into_array();
-    npy::write_f32(&dir.join("features.npy"), &a.shape, &a.data)?;
-    let j = joints.clone().into_array();
-    npy::write_f32(&dir.join("joints.npy"), &j.shape, &j.data)?;
-    let tokens = Tokens {
-        codebook_size: generator.codebook_size(),
-        pad_id: generator.codebook_size(),
-        tokens: &sampled.tokens,
-        ids: &sampled.ids,
+/// The motion of `--edit` or `--prefix`: a generation output folder (its `features.npy`), a features `.npy`
+/// (T × the model's width), or a BVH file (imported as `m2dm motion from-bvh` does, with the built-in joint map
+/// its names select).
+fn read_source(path: &Path, flag: &str, dim: usize) -> anyhow::Result<Features> {
+    let file = if path.is_dir() { path.join("features.npy") } else { path.to_path_buf() };
+    let is_bvh = file.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
+    let features = if is_bvh {
+        m2dm_motion_io::import::import_file(&file, None)
+            .with_context(|| {
+                format!("{flag} {}: a BVH of another skeleton needs `m2dm motion from-bvh --map` first", file.display())
+            })?
+            .features
+    } else {
+        npy::read_features(&file, dim).with_context(|| format!("{flag} {}", path.display()))?
     };
-    npy::write_atomic(&dir.join("tokens.json"), serde_json::to_string_pretty(&tokens)?.as_bytes())?;
-    npy::write_atomic(&dir.join("params.json"), serde_json::to_string_pretty(params)?.as_bytes())?;
-    if render_files {
-        let fps = f64::from(generator.layout().fps);
-        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, units: bvh::Units::Metres })?;
-        let options = render::RenderOptions { fps, title: Some(params.text.to_owned()), ..Default::default() };
-        render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
-    }
-    Ok(())
+    Ok(features)
 }
 
 /// Run `m2dm generate`.
@@ -166,7 +133,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
-    check_output_dir(&args.out, args.force)?;
+    check_output_dir(&args.output.out, args.output.force, GENERATOR)?;
     let started = Instant::now();
     let generator = Generator::<Backend>::load(&model_dir(args.model.as_deref())?, &backend::device())?;
     let sampled_in = write_samples(&generator, &args)?;
@@ -189,13 +156,32 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
     config.validate(diffusion_steps)?;
     let model = generator.dir().display().to_string();
     let text_encoder = generator.text_encoder();
+    let dim = generator.layout().dim();
+    let (mode, source) = match (&args.edit, args.span, &args.prefix) {
+        (Some(path), Some(span), _) => (Mode::Edit { source: read_source(path, "--edit", dim)?, span }, Some(path)),
+        (_, _, Some(path)) => (Mode::Continue { prefix: read_source(path, "--prefix", dim)? }, Some(path)),
+        _ => (Mode::New, None),
+    };
+    let shown = |p: Option<&PathBuf>| p.map_or(String::new(), |p| p.display().to_string());
     let mut sampled_in = 0.0;
     for i in 0..args.count {
         let t = Instant::now();
         let config = SampleConfig { seed: args.seed + i as u64, ..config.clone() };
-        let motion = generator.generate(&args.text, args.length, &config)?;
+        let motion = match &mode {
+            Mode::New => generator.generate(&args.text, args.length, &config)?,
+            Mode::Edit { source: features, span } => generator
+                .edit(features, *span, &args.text, &config)
+                .with_context(|| format!("cannot edit --edit {} at --span {span}", shown(source)))?,
+            Mode::Continue { prefix } => {
+                let frames = args.length.unwrap_or(0);
+                generator
+                    .extend(prefix, frames, &args.text, &config)
+                    .with_context(|| format!("cannot continue --prefix {} to --length {frames}", shown(source)))?
+            }
+        };
         sampled_in += t.elapsed().as_secs_f64();
-        let dir = if args.count == 1 { args.out.clone() } else { args.out.join(format!("{i:03}")) };
+        let out = &args.output.out;
+        let dir = if args.count == 1 { out.clone() } else { out.join(format!("{i:03}")) };
         let params = Params {
             generator: GENERATOR,
             text: &args.text,
@@ -211,9 +197,29 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
             text_encoder: &text_encoder,
             model: &model,
             backend: backend::NAME,
+            source: source.map(|p| p.display().to_string()),
+            span: args.span.map(|s| s.to_string()),
+            prefix_frames: match &mode {
+                Mode::Continue { prefix } => Some(prefix.frames() / generator.rate() * generator.rate()),
+                _ => None,
+            },
         };
         let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());
-        write_sample(generator, motion, &params, &dir, !args.no_render)?;
+        // The GIF's caption follows the motion: the source's where its frames are kept.
+        let titles = match (&mode, source) {
+            (Mode::Edit { span, .. }, Some(path)) => {
+                let kept = source_caption(path);
+                vec![(0, kept.clone()), (span.start, args.text.clone()), (span.end, kept)]
+            }
+            (Mode::Continue { prefix }, Some(path)) => {
+                vec![
+                    (0, source_caption(path)),
+                    (prefix.frames() / generator.rate() * generator.rate(), args.text.clone()),
+                ]
+            }
+            _ => vec![(0, args.text.clone())],
+        };
+        write_motion(generator, motion, &params, titles, &dir, &args.output)?;
         eprintln!("{i}: {tokens} tokens, {frames} frames -> {}", dir.display());
     }
     Ok(sampled_in)

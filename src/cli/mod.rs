@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod compose;
 pub mod data;
 pub mod demo;
 pub mod eval;
@@ -13,6 +14,7 @@ pub mod generate;
 pub mod loading;
 pub mod metrics;
 pub mod motion;
+pub mod output;
 pub mod paths;
 pub mod priority;
 pub mod runs;
@@ -55,8 +57,12 @@ pub enum Command {
     /// and training.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
-    /// Generate motion from text with a trained diffusion model: features, joints, tokens, BVH and GIF.
+    /// Generate motion from text with a trained diffusion model: features, joints, tokens, BVH and GIF; or edit a
+    /// motion (--edit SRC --span START:END) or continue one (--prefix SRC --length L).
     Generate(generate::GenerateArgs),
+    /// One motion from a timeline of prompts ("a person walks:4s" "a person jumps:2s" ...), of any length, with
+    /// each transition inpainted between its neighbours; writes what generate writes and timeline.json.
+    Compose(compose::ComposeArgs),
     /// The evaluation protocol (paper §4.1): real, VQ-reconstructed and generated test motions through the
     /// evaluator, replicated, with 95% intervals (JSON on stdout, a markdown table on stderr).
     Eval(eval::EvalArgs),
@@ -80,6 +86,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Vq(cmd) => vq::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Generate(args) => generate::run(args),
+        Command::Compose(args) => compose::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Priority(cmd) => priority::run(cmd),
         Command::Demo(args) => demo::run(args),

@@ -40,6 +40,7 @@ use m2dm_vq::train::TrainedVq;
 use serde::Serialize;
 
 use crate::data::{load_split, skipped_warning};
+use crate::edit::Segment;
 use crate::error::{Error, Result, loading};
 use crate::generator::Generator;
 
@@ -70,6 +71,10 @@ pub struct EvalOptions {
     pub generated: bool,
     /// Score the `random_tokens` row.
     pub random_tokens: bool,
+    /// Also score each run's motions as segments of composed timelines: every [`COMPOSED_SEGMENTS`] consecutive
+    /// test items of a batch become one timeline of their captions and lengths ([`Generator::compose`]), and each
+    /// item is scored on its own segment (row `NAME composed`, no MModality).
+    pub composed: bool,
     /// Test captions to the paraphrases the generated rows are sampled from (`None`: the captions themselves).
     pub paraphrases: Option<HashMap<String, String>>,
     /// Seed of every draw.
@@ -92,6 +97,7 @@ impl Default for EvalOptions {
             temperature: 1.0,
             generated: true,
             random_tokens: false,
+            composed: false,
             paraphrases: None,
             seed: 0,
         }
@@ -138,8 +144,12 @@ enum Source {
     Real,
     Reconstruction,
     Generated(usize),
+    Composed(usize),
     RandomTokens,
 }
+
+/// Test items per composed timeline of the `composed` rows.
+pub const COMPOSED_SEGMENTS: usize = 3;
 
 /// The report of an evaluation (`m2dm eval`'s JSON).
 #[derive(Clone, Debug, Serialize)]
@@ -290,6 +300,30 @@ fn generate<B: Backend>(
     Ok(generator.decode_batch(&ids)?.into_iter().map(|f| f.data).collect())
 }
 
+/// Motions for `texts` at `lengths` frames as the segments of composed timelines, [`COMPOSED_SEGMENTS`] items to a
+/// timeline (each timeline seeded apart), each item's motion cut from its timeline.
+fn composed<B: Backend>(
+    generator: &Generator<B>,
+    texts: &[&str],
+    lengths: &[usize],
+    config: &SampleConfig,
+) -> Result<Vec<Vec<f32>>> {
+    let (rate, max_tokens) = (generator.rate(), generator.max_tokens());
+    let mut out = Vec::with_capacity(texts.len());
+    for (k, (texts, lengths)) in texts.chunks(COMPOSED_SEGMENTS).zip(lengths.chunks(COMPOSED_SEGMENTS)).enumerate() {
+        let segments: Vec<Segment> = texts
+            .iter()
+            .zip(lengths)
+            .map(|(t, &n)| Segment { text: (*t).to_owned(), frames: (n / rate).clamp(1, max_tokens) * rate })
+            .collect();
+        let config = SampleConfig { seed: config.seed.wrapping_add(1_000 * k as u64), ..config.clone() };
+        let c = generator.compose(&segments, &config)?;
+        let f = &c.motion.features;
+        out.extend(c.segments.iter().map(|s| f.data[s.start * f.dim..s.end * f.dim].to_vec()));
+    }
+    Ok(out)
+}
+
 /// Raw (de-normalised) features of item `b` of a batch, cut to its length.
 fn raw_item(batch: &Batch, b: usize, data: &MotionDataset) -> Vec<f32> {
     let mut x = batch.item(b)[..batch.lengths[b] * batch.dim].to_vec();
@@ -329,6 +363,10 @@ fn pass<B: Backend>(
                 Source::Generated(g) => {
                     let config = SampleConfig { seed: batch_seed, ..sample_config.clone() };
                     generate(&models.generators[g], &options.prompts(&texts)?, &batch.lengths, &config)?
+                }
+                Source::Composed(g) => {
+                    let config = SampleConfig { seed: batch_seed, ..sample_config.clone() };
+                    composed(&models.generators[g], &options.prompts(&texts)?, &batch.lengths, &config)?
                 }
                 Source::RandomTokens => models.random_tokens(&batch.lengths, batch_seed ^ 0x7a9d_0c3e)?,
             };
@@ -409,6 +447,12 @@ pub fn evaluate<B: Backend>(
         for (g, (name, _)) in runs.iter().enumerate() {
             sources.push(Source::Generated(g));
             names.push(name.clone());
+        }
+    }
+    if options.generated && options.composed {
+        for (g, (name, _)) in runs.iter().enumerate() {
+            sources.push(Source::Composed(g));
+            names.push(format!("{name} composed"));
         }
     }
     if options.random_tokens {
