@@ -162,7 +162,22 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
         (_, _, Some(path)) => (Mode::Continue { prefix: read_source(path, "--prefix", dim)? }, Some(path)),
         _ => (Mode::New, None),
     };
-    let shown = |p: Option<&PathBuf>| p.map_or(String::new(), |p| p.display().to_string());
+    // What every sample shares: the source as params.json names it, the frames a continuation keeps, and the
+    // GIF's captions, which follow the motion (the source's text where its frames are kept).
+    let shown = source.map(|p| p.display().to_string());
+    let shown_source = shown.as_deref().unwrap_or("");
+    let prefix_frames = match &mode {
+        Mode::Continue { prefix } => Some(prefix.frames() / generator.rate() * generator.rate()),
+        _ => None,
+    };
+    let titles = match (&mode, source, prefix_frames) {
+        (Mode::Edit { span, .. }, Some(path), _) => {
+            let kept = source_caption(path);
+            vec![(0, kept.clone()), (span.start, args.text.clone()), (span.end, kept)]
+        }
+        (Mode::Continue { .. }, Some(path), Some(kept)) => vec![(0, source_caption(path)), (kept, args.text.clone())],
+        _ => vec![(0, args.text.clone())],
+    };
     let mut sampled_in = 0.0;
     for i in 0..args.count {
         let t = Instant::now();
@@ -171,12 +186,12 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
             Mode::New => generator.generate(&args.text, args.length, &config)?,
             Mode::Edit { source: features, span } => generator
                 .edit(features, *span, &args.text, &config)
-                .with_context(|| format!("cannot edit --edit {} at --span {span}", shown(source)))?,
+                .with_context(|| format!("cannot edit --edit {shown_source} at --span {span}"))?,
             Mode::Continue { prefix } => {
                 let frames = args.length.unwrap_or(0);
                 generator
                     .extend(prefix, frames, &args.text, &config)
-                    .with_context(|| format!("cannot continue --prefix {} to --length {frames}", shown(source)))?
+                    .with_context(|| format!("cannot continue --prefix {shown_source} to --length {frames}"))?
             }
         };
         sampled_in += t.elapsed().as_secs_f64();
@@ -197,29 +212,12 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
             text_encoder: &text_encoder,
             model: &model,
             backend: backend::NAME,
-            source: source.map(|p| p.display().to_string()),
+            source: shown.clone(),
             span: args.span.map(|s| s.to_string()),
-            prefix_frames: match &mode {
-                Mode::Continue { prefix } => Some(prefix.frames() / generator.rate() * generator.rate()),
-                _ => None,
-            },
+            prefix_frames,
         };
         let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());
-        // The GIF's caption follows the motion: the source's where its frames are kept.
-        let titles = match (&mode, source) {
-            (Mode::Edit { span, .. }, Some(path)) => {
-                let kept = source_caption(path);
-                vec![(0, kept.clone()), (span.start, args.text.clone()), (span.end, kept)]
-            }
-            (Mode::Continue { prefix }, Some(path)) => {
-                vec![
-                    (0, source_caption(path)),
-                    (prefix.frames() / generator.rate() * generator.rate(), args.text.clone()),
-                ]
-            }
-            _ => vec![(0, args.text.clone())],
-        };
-        write_motion(generator, motion, &params, titles, &dir, &args.output)?;
+        write_motion(generator, motion, &params, titles.clone(), &dir, &args.output)?;
         eprintln!("{i}: {tokens} tokens, {frames} frames -> {}", dir.display());
     }
     Ok(sampled_in)

@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use burn::tensor::backend::Backend;
 
 use crate::error::{Error, Result};
-use crate::generator::{Generator, Motion};
+use crate::generator::{Generator, Motion, check_text};
 
 /// Tokens each side of a compose boundary that are sampled again with both neighbours known.
 pub const TRANSITION_TOKENS: usize = 3;
@@ -217,7 +217,7 @@ impl<B: Backend> Generator<B> {
     /// [`Error::Span`] for a span that is empty, outside the source, not on the rate's frames, covering the whole
     /// source, or longer than the model's longest motion; [`Error::EmptyText`]; what the sampler refuses.
     pub fn edit(&self, source: &Features, span: Span, text: &str, config: &SampleConfig) -> Result<Motion> {
-        self.check_text(text)?;
+        check_text(text)?;
         let usable = self.check_source(source)?;
         let rate = self.rate();
         let bad = |problem: String| Err(Error::Span { span, problem });
@@ -267,7 +267,7 @@ impl<B: Backend> Generator<B> {
     /// [`Error::Source`] for a bad prefix; [`Error::Length`] unless `frames` is a multiple of the rate longer
     /// than the prefix; [`Error::EmptyText`]; what the sampler refuses.
     pub fn extend(&self, prefix: &Features, frames: usize, text: &str, config: &SampleConfig) -> Result<Motion> {
-        self.check_text(text)?;
+        check_text(text)?;
         let usable = self.check_source(prefix)?;
         let rate = self.rate();
         if frames <= usable || !frames.is_multiple_of(rate) {
@@ -426,10 +426,6 @@ impl<B: Backend> Generator<B> {
             filled = first + n * rate;
         }
         Ok(out)
-    }
-
-    fn check_text(&self, text: &str) -> Result<()> {
-        if text.trim().is_empty() { Err(Error::EmptyText) } else { Ok(()) }
     }
 
     /// Checks a source motion; returns its frames that make whole tokens.

@@ -141,9 +141,7 @@ impl<B: Backend> Generator<B> {
     /// # Errors
     /// [`Error::EmptyText`], [`Error::Length`], settings the sampler refuses.
     pub fn sample(&self, text: &str, frames: Option<usize>, config: &SampleConfig) -> Result<Sampled> {
-        if text.trim().is_empty() {
-            return Err(Error::EmptyText);
-        }
+        check_text(text)?;
         let length = frames.map(|f| self.length_tokens(f)).transpose()?;
         let request = SampleRequest { text: text.to_owned(), length, known: Vec::new() };
         Ok(self.sample_batch(std::slice::from_ref(&request), config)?.remove(0))
@@ -198,4 +196,9 @@ impl<B: Backend> Generator<B> {
         let joints = self.joints(&features)?;
         Ok(Motion { sampled, features, joints })
     }
+}
+
+/// A caption to generate from: [`Error::EmptyText`] when it is empty or only spaces.
+pub(crate) fn check_text(text: &str) -> Result<()> {
+    if text.trim().is_empty() { Err(Error::EmptyText) } else { Ok(()) }
 }

@@ -327,8 +327,12 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         let mut batch = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
         let x = batch_tensor::<B>(&mut batch, self.device);
         let out = model.forward(x, &batch.lengths)?;
+        // The ids are read back once, for the usage figures and the dead-code ages alike.
+        let restart = self.config.dead_code_restart;
+        let ids: Vec<usize> =
+            if log || restart.is_some() { out.ids()?.into_iter().flatten().collect() } else { Vec::new() };
         let figures = if log {
-            let usage = CodebookUsage::from_ids(out.ids()?.into_iter().flatten(), model.codebook_size())?;
+            let usage = CodebookUsage::from_ids(ids.iter().copied(), model.codebook_size())?;
             Some(StepFigures {
                 losses: out.losses.values(),
                 codes_used: usage.codes_used(),
@@ -337,8 +341,8 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         } else {
             None
         };
-        if let Some(DeadCodeRestart { every }) = self.config.dead_code_restart {
-            for id in out.ids()?.into_iter().flatten() {
+        if let Some(DeadCodeRestart { every }) = restart {
+            for &id in &ids {
                 self.last_used[id] = step + 1;
             }
             let last_used = &self.last_used;

@@ -1,23 +1,13 @@
 //! Editing with the shipped model (`models/default`): the exact-frames rule, the path after an edited span, the
 //! seam rule, continuation past the model's longest motion, composed timelines, and bad input.
 
-use std::path::Path;
 use std::sync::OnceLock;
 
-use burn::backend::NdArray;
 use m2dm_core::Features;
 use m2dm_pipeline::edit::Span;
-use m2dm_pipeline::{Error, Generator, SampleConfig, Segment};
+use m2dm_pipeline::{Error, SampleConfig, Segment};
 
-type B = NdArray<f32>;
-
-fn generator() -> &'static Generator<B> {
-    static GENERATOR: OnceLock<Generator<B>> = OnceLock::new();
-    GENERATOR.get_or_init(|| {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
-        Generator::load(&dir, &Default::default()).expect("the shipped model loads")
-    })
-}
+use crate::shipped as generator;
 
 fn config(seed: u64) -> SampleConfig {
     SampleConfig { steps: Some(10), seed, ..SampleConfig::default() }

@@ -4,3 +4,18 @@
 
 mod edit;
 mod seams;
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use burn::backend::NdArray;
+use m2dm_pipeline::Generator;
+
+/// The shipped model (`models/default`), loaded once for every test of the binary.
+fn shipped() -> &'static Generator<NdArray<f32>> {
+    static GENERATOR: OnceLock<Generator<NdArray<f32>>> = OnceLock::new();
+    GENERATOR.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
+        Generator::load(&dir, &Default::default()).expect("the shipped model loads")
+    })
+}

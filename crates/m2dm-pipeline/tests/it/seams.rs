@@ -4,14 +4,11 @@
 //! shipped model was evaluated on). The figures are printed
 //! (`cargo test -p m2dm-pipeline --test it seams -- --nocapture`); README quotes them.
 
-use std::path::Path;
-
-use burn::backend::NdArray;
 use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::synth::{SynthConfig, generate_clip, splits};
 use m2dm_core::{Joints, MotionLayout};
 use m2dm_pipeline::edit::Span;
-use m2dm_pipeline::{Generator, SampleConfig, Segment};
+use m2dm_pipeline::{SampleConfig, Segment};
 
 /// Frames either side of a seam whose accelerations count.
 const NEAR: usize = 4;
@@ -62,8 +59,7 @@ fn largest(joints: &Joints, range: std::ops::Range<usize>) -> f32 {
 /// (README says by how much), so it is not the bar here.
 #[test]
 fn seams_are_no_rougher_than_the_models_own_motion() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
-    let g = Generator::<NdArray<f32>>::load(&dir, &Default::default()).unwrap();
+    let g = crate::shipped();
     let p99 = real_p99();
     let config = |seed| SampleConfig { steps: Some(25), seed, ..SampleConfig::default() };
     let mm = |v: f32| format!("{:.1}", 1000.0 * v);
