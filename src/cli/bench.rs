@@ -10,7 +10,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{MotionDataset, Split};
-use m2dm_core::timing::Timing;
+use m2dm_core::timing::{Timing, peak_rss_mib, reset_peak_rss};
 use m2dm_diffusion::bench::{ParamCount, bench_config, captions, sample_latency, untrained as untrained_diffusion};
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest};
 use m2dm_diffusion::train::DiffusionTrainConfig;
@@ -139,20 +139,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Vq(args) => bench_vq(args),
         BenchCommand::Diffusion(args) => bench_diffusion(args),
     }
-}
-
-/// Resets the peak resident memory of this process to its current RSS (writing 5 to `/proc/self/clear_refs`,
-/// Linux only), so that the next [`peak_rss_mib`] is the peak of what runs after; `false` when that failed.
-fn reset_peak_rss() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
-/// Peak resident memory of this process so far, in MiB (`VmHWM` of `/proc/self/status`; Linux only).
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.trim_start_matches("VmHWM:").trim().trim_end_matches("kB").trim().parse().ok()?;
-    Some(kib / 1024.0)
 }
 
 fn bench_vq(args: BenchVqArgs) -> anyhow::Result<ExitCode> {

@@ -8,13 +8,13 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use m2dm_core::npy;
 use m2dm_pipeline::bundle::model_dir;
+use m2dm_pipeline::folder::{self, GENERATORS};
 use m2dm_pipeline::{Composed, Generator, Segment, TimelineSegment, parse_segment, read_timeline};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::output::{GENERATORS, OutputArgs, check_output_dir, write_motion};
+use crate::cli::output::OutputArgs;
 use crate::cli::sampling::SamplingArgs;
 
 /// Arguments of `m2dm compose`.
@@ -59,17 +59,11 @@ struct Params<'a> {
     backend: &'static str,
 }
 
-/// `timeline.json`.
-#[derive(Serialize)]
-struct Timeline<'a> {
-    segments: &'a [TimelineSegment],
-}
-
 /// Run `m2dm compose`.
 pub fn run(args: ComposeArgs) -> anyhow::Result<ExitCode> {
     let command = GENERATORS[1];
     let out = &args.output.out;
-    check_output_dir(out, args.output.force, command)?;
+    args.output.check(command)?;
     let started = Instant::now();
     let generator = Generator::<Backend>::load(&model_dir(args.model.as_deref())?, &backend::device())?;
     let (fps, rate) = (generator.layout().fps, generator.rate());
@@ -106,9 +100,8 @@ pub fn run(args: ComposeArgs) -> anyhow::Result<ExitCode> {
     };
     let titles = segments.iter().map(|s| (s.start, s.text.clone())).collect();
     let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());
-    write_motion(&generator, motion, &params, titles, out, &args.output)?;
-    let timeline = serde_json::to_string_pretty(&Timeline { segments: &segments })?;
-    npy::write_atomic(&out.join("timeline.json"), timeline.as_bytes())?;
+    args.output.write(&generator, motion, &params, titles, out)?;
+    folder::write_timeline(out, &segments)?;
     eprintln!(
         "{} segments, {tokens} tokens, {frames} frames ({:.1} s) -> {}; sampled in {sampled_in:.1} s, total {:.1} s \
          ({} backend)",

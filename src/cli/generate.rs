@@ -5,19 +5,20 @@
 //! `--no-render`, `motion.bvh` and `motion.gif`. With `--edit SRC --span START:END` it regenerates a span of SRC,
 //! with `--prefix SRC --length L` it continues SRC ([`m2dm_pipeline::edit`] says how).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use m2dm_core::{Features, npy};
+use m2dm_core::Features;
 use m2dm_pipeline::bundle::model_dir;
+use m2dm_pipeline::folder::{GENERATORS, read_source, source_caption};
 use m2dm_pipeline::{Generator, SampleConfig, Span};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::output::{GENERATORS, OutputArgs, check_output_dir, write_motion};
+use crate::cli::output::OutputArgs;
 use crate::cli::sampling::SamplingArgs;
 use crate::cli::values::span;
 
@@ -101,39 +102,12 @@ enum Mode {
     Continue { prefix: Features },
 }
 
-/// The caption of a source motion in the GIF: the text of the generation output it comes from, else its file name.
-fn source_caption(path: &Path) -> String {
-    let params = path.is_dir().then(|| std::fs::read_to_string(path.join("params.json")).ok()).flatten();
-    let text = params
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["text"].as_str().map(str::to_owned));
-    text.unwrap_or_else(|| path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()))
-}
-
-/// The motion of `--edit` or `--prefix`: a generation output folder (its `features.npy`), a features `.npy`
-/// (T × the model's width), or a BVH file (imported as `m2dm motion from-bvh` does, with the built-in joint map
-/// its names select).
-fn read_source(path: &Path, flag: &str, dim: usize) -> anyhow::Result<Features> {
-    let file = if path.is_dir() { path.join("features.npy") } else { path.to_path_buf() };
-    let is_bvh = file.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
-    let features = if is_bvh {
-        m2dm_motion_io::import::import_file(&file, None)
-            .with_context(|| {
-                format!("{flag} {}: a BVH of another skeleton needs `m2dm motion from-bvh --map` first", file.display())
-            })?
-            .features
-    } else {
-        npy::read_features(&file, dim).with_context(|| format!("{flag} {}", path.display()))?
-    };
-    Ok(features)
-}
-
 /// Run `m2dm generate`.
 pub fn run(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
-    check_output_dir(&args.output.out, args.output.force, GENERATOR)?;
+    args.output.check(GENERATOR)?;
     let started = Instant::now();
     let generator = Generator::<Backend>::load(&model_dir(args.model.as_deref())?, &backend::device())?;
     let sampled_in = write_samples(&generator, &args)?;
@@ -217,7 +191,7 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
             prefix_frames,
         };
         let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());
-        write_motion(generator, motion, &params, titles.clone(), &dir, &args.output)?;
+        args.output.write(generator, motion, &params, titles.clone(), &dir)?;
         eprintln!("{i}: {tokens} tokens, {frames} frames -> {}", dir.display());
     }
     Ok(sampled_in)

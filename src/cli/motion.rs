@@ -8,11 +8,11 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use m2dm_core::features::features_from_joints;
 use m2dm_core::kinematics::recover_from_ric;
-use m2dm_core::{DatasetKind, Features, Joints, MotionLayout, Skeleton, npy};
+use m2dm_core::{DatasetKind, Joints, Skeleton, npy};
 
 use crate::cli::paths::check_distinct;
 use m2dm_motion_io::export::{bvh, render};
-use m2dm_motion_io::import;
+use m2dm_motion_io::{arrays, import};
 
 /// Motion conversions and export.
 #[derive(Debug, Subcommand)]
@@ -158,39 +158,12 @@ impl MotionInput {
 
 /// Reads `--joints` or `--features` as joints, with the dataset their shape belongs to.
 fn load_motion(input: &MotionInput) -> anyhow::Result<(Joints, DatasetKind, &Path)> {
-    let kinds = [DatasetKind::HumanMl3d, DatasetKind::Kit];
-    match (&input.joints, &input.features) {
-        (Some(path), _) => {
-            let a = npy::read_f32_finite(path)?;
-            let kind = kinds
-                .into_iter()
-                .find(|k| a.shape.len() == 3 && a.shape[1] == k.layout().joints && a.shape[2] == 3)
-                .with_context(|| {
-                    format!(
-                        "{}: shape {:?} is not joints (T, 22, 3) of HumanML3D or (T, 21, 3) of KIT-ML",
-                        path.display(),
-                        a.shape
-                    )
-                })?;
-            let joints = Joints::from_array(a, kind.layout().joints, &path.display().to_string())?;
-            Ok((joints, kind, path))
-        }
-        (None, Some(path)) => {
-            let a = npy::read_f32_finite(path)?;
-            let layout =
-                (a.shape.len() == 2).then(|| MotionLayout::from_dim(a.shape[1])).flatten().with_context(|| {
-                    format!(
-                        "{}: shape {:?} is not features (T, 263) of HumanML3D or (T, 251) of KIT-ML",
-                        path.display(),
-                        a.shape
-                    )
-                })?;
-            let features = Features::from_array(a, layout.dim(), &path.display().to_string())?;
-            let joints = recover_from_ric(&features, &layout)?;
-            Ok((joints, layout.kind, path))
-        }
+    let (motion, path) = match (&input.joints, &input.features) {
+        (Some(path), _) => (arrays::read_joints_any(path)?, path),
+        (None, Some(path)) => (arrays::read_features_as_joints(path)?, path),
         (None, None) => anyhow::bail!("give --joints or --features"),
-    }
+    };
+    Ok((motion.0, motion.1, path))
 }
 
 /// Run a `motion` command.

@@ -1,5 +1,5 @@
 //! Summaries of repeated timings, shared by the benchmarks of the model crates (`m2dm bench vq`,
-//! `m2dm bench diffusion`).
+//! `m2dm bench diffusion`), and the peak memory of the process they run in.
 
 use serde::Serialize;
 
@@ -59,6 +59,20 @@ impl Timing {
             per_second: self.per_second * n,
         }
     }
+}
+
+/// Resets the peak resident memory of this process to its current RSS (writing 5 to `/proc/self/clear_refs`,
+/// Linux only), so that the next [`peak_rss_mib`] is the peak of what runs after; `false` when that failed.
+pub fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// Peak resident memory of this process so far, in MiB (`VmHWM` of `/proc/self/status`; Linux only).
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.trim_start_matches("VmHWM:").trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 #[cfg(test)]

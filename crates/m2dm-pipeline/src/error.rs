@@ -133,6 +133,52 @@ pub enum Error {
         /// Codes of the token file.
         found: usize,
     },
+    /// A token file without a non-empty sequence.
+    #[error("the {split} tokens of {vq_run} hold no sequence")]
+    NoSequences {
+        /// The split.
+        split: String,
+        /// The VQ-VAE run that wrote them.
+        vq_run: String,
+    },
+    /// A plot that cannot be drawn.
+    #[error("cannot plot: {0}")]
+    Plot(String),
+    /// Drawing or writing a motion file failed.
+    #[error(transparent)]
+    MotionIo(#[from] m2dm_motion_io::Error),
+    /// A demo plan that cannot be run.
+    #[error("demo plan: {0}")]
+    DemoPlan(String),
+    /// A demo output directory that is not the demo's.
+    #[error("{} {problem}", dir.display())]
+    DemoDir {
+        /// The directory.
+        dir: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// An output folder that holds something else.
+    #[error("output folder {} {problem}", dir.display())]
+    OutputDir {
+        /// The folder.
+        dir: PathBuf,
+        /// What is in the way.
+        problem: String,
+    },
+    /// A motion file to edit or continue that cannot be read.
+    #[error("{what} {}{hint}", path.display())]
+    SourceFile {
+        /// What it is given as (`--edit`).
+        what: String,
+        /// The file.
+        path: PathBuf,
+        /// What to do about it, if anything (`: ...`).
+        hint: &'static str,
+        /// Why.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// Evaluation settings that cannot be run.
     #[error("{0}")]
     Protocol(String),

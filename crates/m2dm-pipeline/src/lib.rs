@@ -1,8 +1,8 @@
 //! The M2DM pipeline as a library, over the workspace's model crates, generic over a burn [`Backend`]: load a
 //! trained run and generate motion from text ([`Generator`]), the run bundle a diffusion run carries
 //! ([`bundle`]), editing and long motions by inpainting in token space ([`edit`]: regenerate a span, continue a
-//! motion, compose a timeline of prompts), the data the stages read ([`data`]), and the evaluation protocol of the
-//! paper's §4.1 ([`protocol`]). Nothing here prints or picks a backend; the `m2dm` command line is built on it.
+//! motion, compose a timeline of prompts), the data the stages read ([`data`]), the demo's plan and report ([`demo`]), the folder a generation writes ([`folder`]), setting up a training run ([`training`]), the priority assessment of a
+//! VQ-VAE's codes ([`assess`]), and the evaluation protocol of the paper's §4.1 ([`protocol`]). Nothing here prints or picks a backend; the `m2dm` command line is built on it.
 //!
 //! ```no_run
 //! use burn::backend::NdArray;
@@ -21,12 +21,16 @@
 //!
 //! [`Backend`]: burn::tensor::backend::Backend
 
+pub mod assess;
 pub mod bundle;
 pub mod data;
+pub mod demo;
 pub mod edit;
 pub mod error;
+pub mod folder;
 pub mod generator;
 pub mod protocol;
+pub mod training;
 
 pub use edit::{Composed, Segment, Span, TimelineSegment, parse_length, parse_segment, read_timeline};
 pub use error::{Error, Result};

@@ -20,5 +20,5 @@ pub mod priorities;
 pub mod static_priority;
 
 pub use error::Error;
-pub use priorities::{Priorities, validate_scores};
+pub use priorities::{Priorities, ScoreSummary, validate_scores};
 pub use static_priority::{CodeFrequencies, Measure, Method, static_priorities};

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Measure, Method};
+use crate::{CodeFrequencies, Error, Measure, Method};
 
 /// Priority scores `F_k` of the `K` codes of a codebook, then of `[PAD]`.
 ///
@@ -67,6 +67,28 @@ impl Priorities {
     pub fn with_vq_run(mut self, vq_run: impl Into<String>) -> Self {
         self.vq_run = Some(vq_run.into());
         self
+    }
+
+    /// The range of the scores of the codes that occur in `frequencies` (the tokens the table was assessed on),
+    /// and their occurrence-weighted mean (1 by construction).
+    ///
+    /// # Panics
+    ///
+    /// If `frequencies` counts another number of codes than the table has.
+    pub fn summary(&self, frequencies: &CodeFrequencies) -> ScoreSummary {
+        assert_eq!(frequencies.codebook_size(), self.codebook_size, "frequencies of another codebook");
+        let codes = self.code_scores();
+        let seen: Vec<f32> = codes.iter().zip(frequencies.counts()).filter(|(_, c)| **c > 0).map(|(s, _)| *s).collect();
+        let weighted: f64 = codes.iter().zip(frequencies.counts()).map(|(&s, &c)| f64::from(s) * c as f64).sum();
+        ScoreSummary {
+            method: self.method,
+            measure: self.measure,
+            codebook_size: self.codebook_size,
+            codes_seen: seen.len(),
+            min: seen.iter().copied().fold(f32::INFINITY, f32::min),
+            max: seen.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+            weighted_mean: weighted / frequencies.code_total() as f64,
+        }
     }
 
     /// Checks a table read from elsewhere (a `PRIORITY.json`): `K + 1` scores, all finite and non-negative and not
@@ -160,6 +182,25 @@ fn invalid(path: &Path, problem: &dyn std::fmt::Display) -> Error {
     Error::Core(m2dm_core::Error::invalid(path.display().to_string(), problem.to_string()))
 }
 
+/// What a priority table says about the codes that occur: [`Priorities::summary`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScoreSummary {
+    /// The assessment.
+    pub method: Method,
+    /// What the scores measure.
+    pub measure: Measure,
+    /// Number of codes `K`.
+    pub codebook_size: usize,
+    /// Codes that occur at least once.
+    pub codes_seen: usize,
+    /// The lowest score of a code that occurs.
+    pub min: f32,
+    /// The highest score of a code that occurs.
+    pub max: f32,
+    /// Occurrence-weighted mean over the assessed tokens (1 by construction).
+    pub weighted_mean: f64,
+}
+
 /// Checks a score table for a codebook of `codebook_size` codes: `K + 1` scores, all finite and non-negative, not
 /// all zero over the codes. This is all a schedule needs of a priority file, so files that hold only `scores` and
 /// `codebook_size` are checked with it too.
@@ -199,6 +240,24 @@ mod tests {
         assert_eq!(priorities.pad_id(), 2);
         assert_eq!(priorities.code_scores(), &[0.5, 1.5]);
         assert_eq!(priorities.pad_score(), Some(1.0));
+    }
+
+    #[test]
+    fn the_summary_covers_only_the_codes_that_occur() {
+        // Code 2 never occurs: its score (9.0) is neither the maximum nor in the mean.
+        let frequencies = CodeFrequencies::from_sequences([vec![0usize, 0, 1], vec![1, 1, 3]], 4).unwrap();
+        let priorities = Priorities {
+            scores: vec![0.5, 1.25, 9.0, 1.0, 1.0],
+            method: Method::Static,
+            measure: Measure::SelfInformation,
+            codebook_size: 4,
+            vq_run: None,
+            counts: None,
+        };
+        let s = priorities.summary(&frequencies);
+        assert_eq!((s.codes_seen, s.min, s.max), (3, 0.5, 1.25));
+        // (2 * 0.5 + 3 * 1.25 + 1 * 1.0) / 6.
+        assert!((s.weighted_mean - 5.75 / 6.0).abs() < 1e-12, "{}", s.weighted_mean);
     }
 
     #[test]

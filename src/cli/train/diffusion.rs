@@ -10,14 +10,14 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use m2dm_core::dataset::Split;
-use m2dm_core::run::RunDir;
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
+use m2dm_pipeline::training::{RunInputs, diffusion_conditioning, vq_config};
 use m2dm_text::TextEncoderChoice;
 
 use super::Preset;
 use crate::backend::{self, Backend, TrainBackend};
 use crate::cli::loading::{split_tokens, token_dataset};
-use crate::cli::runs::{RunArgs, RunInputs, data_inputs, print_summary, resume_run, start_run, vq_run_inputs};
+use crate::cli::runs::{RunArgs, print_summary};
 use crate::progress::Bar;
 
 /// Arguments of `m2dm train diffusion`.
@@ -63,21 +63,13 @@ pub fn run(args: TrainDiffusionArgs) -> anyhow::Result<ExitCode> {
 
 /// `m2dm train diffusion` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<serde_json::Value> {
-    let vq_config: m2dm_vq::train::VqTrainConfig = RunDir::open(&args.vq)
-        .and_then(|r| {
-            r.expect_kind("vq", "a VQ-VAE run (pass `m2dm train vq`'s --out as --vq)")?;
-            r.config()
-        })
-        .with_context(|| format!("{} is not a VQ-VAE run", args.vq.display()))?;
-    let codebook_size = vq_config.model.codebook_size;
+    let codebook_size = vq_config(&args.vq)?.model.codebook_size;
     let train_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Train)?, codebook_size)?;
     let val_data = token_dataset(&split_tokens(&args.vq, &args.data, Split::Val)?, codebook_size)?;
 
-    let mut inputs = data_inputs(&args.data)?;
-    inputs.extend(vq_run_inputs(&args.vq)?);
-    let inputs = RunInputs { kind: "diffusion", what: "a diffusion run", inputs };
+    let inputs = RunInputs::new("diffusion", "a diffusion run", &args.data, Some(&args.vq))?;
     let (config, run, text, priorities) = if args.run.resume {
-        let run = resume_run(&args.out, &inputs)?;
+        let run = inputs.resume(&args.out)?;
         let trained = m2dm_diffusion::train::load_run::<Backend>(&args.out, &backend::device())
             .with_context(|| format!("cannot resume {}", args.out.display()))?;
         (trained.config.clone(), run, trained.conditioning(), trained.priorities)
@@ -88,25 +80,13 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
         if let Some(choice) = &args.text_encoder {
             base.text_encoder = choice.clone();
         }
-        let (config, text) = match base.text_encoder.canonicalize()? {
-            TextEncoderChoice::Builtin => {
-                let (config, vocabulary) = base.for_data(&train_data);
-                (config, TextConditioning::Words(vocabulary))
-            }
-            choice => {
-                let frozen = choice
-                    .load::<Backend>(&backend::device())?
-                    .with_context(|| format!("cannot load the text encoder {choice}"))?;
-                let dim = m2dm_text::TextEncoder::<Backend>::dim(&frozen);
-                (base.for_frozen_text(&train_data, choice, dim), TextConditioning::Frozen(frozen))
-            }
-        };
+        let (config, text) = diffusion_conditioning::<Backend>(base, &train_data, &backend::device())?;
         config.validate().context("invalid diffusion training config")?;
         if args.run.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);
         }
-        let run = start_run(&args.out, &serde_json::to_string_pretty(&config)?, &inputs)?;
+        let run = inputs.start(&args.out, &serde_json::to_string_pretty(&config)?)?;
         m2dm_pipeline::bundle::copy_vq(&args.vq, &run)?;
         (config, run, text, priorities)
     };

@@ -9,10 +9,11 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use m2dm_core::DatasetKind;
 use m2dm_eval::evaluator::train::{EvaluatorTrainConfig, WordVectors, train};
+use m2dm_pipeline::training::RunInputs;
 
 use crate::backend::{self, TrainBackend};
 use crate::cli::loading::training_splits;
-use crate::cli::runs::{RunArgs, RunInputs, data_inputs, open_run, print_summary};
+use crate::cli::runs::{RunArgs, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Evaluator sizes.
@@ -71,7 +72,7 @@ pub fn run(args: TrainEvaluatorArgs) -> anyhow::Result<ExitCode> {
 
 /// `m2dm train evaluator` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_evaluator_run(args: &TrainEvaluatorArgs) -> anyhow::Result<serde_json::Value> {
-    let inputs = || Ok(RunInputs { kind: "evaluator", what: "an evaluator run", inputs: data_inputs(&args.data)? });
+    let inputs = || Ok(RunInputs::new("evaluator", "an evaluator run", &args.data, None)?);
     let opened = open_run::<EvaluatorTrainConfig>(&args.out, &args.run, inputs, || config(args))?;
     let Some((config, run)) = opened else { return Ok(serde_json::Value::Null) };
     let (train_data, val_data) = training_splits(&args.data, config.dataset, "the evaluator", &args.out)?;

@@ -6,12 +6,13 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use m2dm_core::DatasetKind;
+use m2dm_pipeline::training::RunInputs;
 use m2dm_vq::train::{VqTrainConfig, train};
 
 use super::Preset;
 use crate::backend::{self, TrainBackend};
 use crate::cli::loading::training_splits;
-use crate::cli::runs::{RunArgs, RunInputs, data_inputs, open_run, print_summary};
+use crate::cli::runs::{RunArgs, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Arguments of `m2dm train vq`. A `--config` must give the `model` whole; other fields it leaves out take the
@@ -55,7 +56,7 @@ pub fn run(args: TrainVqArgs) -> anyhow::Result<ExitCode> {
 
 /// `m2dm train vq` without the printing: the summary as JSON (`null` after `--print-config`).
 pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Value> {
-    let inputs = || Ok(RunInputs { kind: "vq", what: "a VQ-VAE run", inputs: data_inputs(&args.data)? });
+    let inputs = || Ok(RunInputs::new("vq", "a VQ-VAE run", &args.data, None)?);
     let Some((config, run)) = open_run::<VqTrainConfig>(&args.out, &args.run, inputs, || vq_config(args))? else {
         return Ok(serde_json::Value::Null);
     };
