@@ -2,33 +2,47 @@
 # Run m2dm's tests.
 #
 #   scripts/test.sh [CARGO TEST ARGS...]          every crate's tests, the CLI tests and the library example, on the
-#                                                 ndarray backend
+#                                                 ndarray backend, without the heavy ones (a few minutes)
+#   scripts/test.sh --heavy [CARGO TEST ARGS...]  the heavy end-to-end checks only: the tests marked
+#                                                 `#[ignore = "heavy: ..."]` (models that must learn, the demo and
+#                                                 the evaluation end to end, seam roughness) and longer fuzzing
 #   scripts/test.sh --wgpu [CARGO TEST ARGS...]   ndarray vs wgpu (tests/equivalence.rs), and generation, training
 #                                                 and the basic commands of a binary built on the wgpu backend
-#   scripts/test.sh --full [CARGO TEST ARGS...]   both (what .ci/run runs)
+#   scripts/test.sh --full [CARGO TEST ARGS...]   all three (what .ci/run runs)
 #
-# The first needs nothing but cargo. `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
+# The default needs nothing but cargo. `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
 # (lavapipe), which gives wgpu an adapter on machines without a GPU. It is a second build of burn and the
-# workspace (the backend is chosen at compile time, DESIGN.md §9), which is why the first leaves it out. Extra
+# workspace (the backend is chosen at compile time, DESIGN.md §9), which is why the default leaves it out. Extra
 # arguments go to every `cargo test`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 mode=fast
 case "${1:-}" in
+    --heavy) mode=heavy; shift ;;
     --wgpu) mode=wgpu; shift ;;
     --full) mode=full; shift ;;
 esac
 
-# The library example (examples/generate.rs) runs too: text to joints with the shipped model, from Rust.
+# The library example (examples/generate.rs) runs too: text to joints with the shipped model, from Rust. `cargo
+# test` has built it with the features of the whole workspace; `cargo run --example` would build it again with the
+# root package's own.
 example_out="$(mktemp -d)"
 trap 'rm -rf "$example_out"' EXIT
+target_dir="${CARGO_TARGET_DIR:-$(cargo metadata --no-deps --format-version 1 | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')}"
 
-if [ "$mode" != wgpu ]; then
+# Ignored tests that are not heavy checks: they need what this machine may not have.
+not_heavy=(--skip wgpu_equivalence --skip minilm_real_weights_match_sentence_transformers)
+
+if [ "$mode" = fast ] || [ "$mode" = full ]; then
     cargo test --workspace "$@"
-    cargo run --quiet --example generate -- "a person walks forward" "$example_out/joints.npy"
+    "$target_dir/debug/examples/generate" "a person walks forward" "$example_out/joints.npy"
 fi
-if [ "$mode" = fast ]; then
+if [ "$mode" = heavy ] || [ "$mode" = full ]; then
+    cargo test --workspace "$@" -- --ignored "${not_heavy[@]}"
+    M2DM_FUZZ_SECONDS=20 cargo test --workspace --test fuzz "$@"
+fi
+if [ "$mode" = fast ] || [ "$mode" = heavy ]; then
     exit 0
 fi
 

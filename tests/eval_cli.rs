@@ -137,6 +137,51 @@ fn train_an_evaluator_and_run_the_protocol() {
     assert_eq!(report["settings"]["sampling_steps"], 2);
     assert!(stderr(&o).contains("| real | 32 |"), "{}", stderr(&o));
 
+    // Only the real and reconstruction rows.
+    let mut short = args.to_vec();
+    short.push("--no-generated");
+    let report: Value = serde_json::from_str(&stdout(&ok(&short))).unwrap();
+    assert_eq!(report["rows"].as_array().unwrap().len(), 2);
+
+    // A directory that is no evaluator, and too few items for a batch, are clear errors.
+    let mut bad = args.to_vec();
+    bad[4] = s(&data);
+    let o = m2dm(&bad);
+    assert!(!o.status.success() && stderr(&o).contains("cannot load the evaluator"), "{}", stderr(&o));
+    let mut few = args.to_vec();
+    few[10] = "16";
+    let o = m2dm(&few);
+    assert!(!o.status.success() && stderr(&o).contains("batches of 32"), "{}", stderr(&o));
+}
+
+#[test]
+#[ignore = "heavy (several evaluations, a minute unoptimised): scripts/test.sh --heavy runs it"]
+fn the_protocol_is_seeded_and_scores_runs_side_by_side_composed_and_paraphrased() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, diffusion, evaluator) = setup(tmp.path());
+    let args = [
+        "eval",
+        "--model",
+        s(&diffusion),
+        "--evaluator",
+        s(&evaluator),
+        "--data",
+        s(&data),
+        "--replications",
+        "2",
+        "--max-items",
+        "32",
+        "--mm-texts",
+        "2",
+        "--mm-repeats",
+        "3",
+        "--mm-times",
+        "2",
+        "--steps",
+        "2",
+    ];
+    let report: Value = serde_json::from_str(&stdout(&ok(&args))).unwrap();
+
     // The same seed gives the same report (up to the time taken).
     let again: Value = serde_json::from_str(&stdout(&ok(&args))).unwrap();
     assert_eq!(again["rows"], report["rows"]);
@@ -213,20 +258,4 @@ fn train_an_evaluator_and_run_the_protocol() {
     *para.last_mut().unwrap() = s(&path);
     let o = m2dm(&para);
     assert!(!o.status.success() && stderr(&o).contains("no paraphrase of"), "{}", stderr(&o));
-
-    // Only the real and reconstruction rows.
-    let mut short = args.to_vec();
-    short.push("--no-generated");
-    let report: Value = serde_json::from_str(&stdout(&ok(&short))).unwrap();
-    assert_eq!(report["rows"].as_array().unwrap().len(), 2);
-
-    // A directory that is no evaluator, and too few items for a batch, are clear errors.
-    let mut bad = args.to_vec();
-    bad[4] = s(&data);
-    let o = m2dm(&bad);
-    assert!(!o.status.success() && stderr(&o).contains("cannot load the evaluator"), "{}", stderr(&o));
-    let mut few = args.to_vec();
-    few[10] = "16";
-    let o = m2dm(&few);
-    assert!(!o.status.success() && stderr(&o).contains("batches of 32"), "{}", stderr(&o));
 }

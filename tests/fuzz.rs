@@ -9,7 +9,8 @@
 //! abort (stack overflow, failed allocation) leaves it behind too.
 //!
 //! `cargo test --test fuzz` runs every target for `M2DM_FUZZ_SECONDS` seconds (default 2); `scripts/fuzz.sh`
-//! runs them longer in a release build. Arguments: `[--seconds S] [--seed N] [--only TARGET,...]`.
+//! runs them longer in a release build. Arguments: `[--seconds S] [--seed N] [--only TARGET,...]`; with
+//! `--ignored` (`cargo test -- --ignored`: the ignored tests only) it runs nothing.
 
 use std::fs;
 use std::io::{Seek, SeekFrom, Write};
@@ -527,6 +528,8 @@ fn main() {
             "--seconds" => seconds = args.next().and_then(|s| s.parse().ok()).expect("--seconds S"),
             "--seed" => seed = args.next().and_then(|s| s.parse().ok()).expect("--seed N"),
             "--only" => only = Some(args.next().expect("--only A,B").split(',').map(str::to_owned).collect()),
+            // `cargo test -- --ignored` runs the ignored tests only, and no fuzz target is one.
+            "--ignored" => return,
             // What cargo's test runner passes (--nocapture, filters) is not for this harness.
             _ => {}
         }

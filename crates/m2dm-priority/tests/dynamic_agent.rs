@@ -90,6 +90,7 @@ fn micro_config(steps: u64) -> DynamicConfig {
 }
 
 #[test]
+#[ignore = "heavy (60 REINFORCE steps, 20 s unoptimised): scripts/test.sh --heavy runs it"]
 fn the_agent_learns_to_mask_the_planted_codes_last() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();

@@ -33,23 +33,23 @@ fn tmp(name: &str) -> std::path::PathBuf {
     crate::common::fresh_dir("frozen", name)
 }
 
+/// A denoiser on the fixture MiniLM's features, trained for `steps` steps in `dir`.
+fn train_frozen(steps: u64, dir: &std::path::Path) {
+    let device = Default::default();
+    let (config, text) = setup(steps);
+    assert_eq!(config.model.denoiser.text_dim, 16, "the fixture encoder's width");
+    let run = RunDir::create(dir, &serde_json::to_string(&config).unwrap()).unwrap();
+    train::<AB>(&config, &run, &text, None, &dataset(), Some(&dataset()), &device, &mut Silent, None).unwrap();
+}
+
 #[test]
-fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_encoder() {
+#[ignore = "heavy (400 training steps, a minute unoptimised): scripts/test.sh --heavy runs it"]
+fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions() {
     let _serial = crate::common::serial();
     let device = Default::default();
-    let data = dataset();
-    let (config, text) = setup(400);
-    assert_eq!(config.model.denoiser.text_dim, 16, "the fixture encoder's width");
     let dir = tmp("toy");
-    let run = RunDir::create(&dir, &serde_json::to_string(&config).unwrap()).unwrap();
-    train::<AB>(&config, &run, &text, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
-    assert!(!dir.join("vocabulary.json").exists(), "a frozen encoder has no vocabulary");
-    let saved: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-    assert_eq!(saved["text_encoder"], format!("minilm:{}", encoder_dir().display()));
-
+    train_frozen(400, &dir);
     let trained = load_run::<B>(&dir, &device).unwrap();
-    assert!(matches!(trained.model, DiffusionModel::Frozen(_)));
     let schedule = trained.log_schedule(&device);
     let requests: Vec<_> = toy().iter().map(|(c, _)| SampleRequest::new(*c)).collect();
     let out = sample(
@@ -68,6 +68,23 @@ fn a_denoiser_on_frozen_minilm_features_learns_the_toy_captions_and_reloads_its_
     }
     eprintln!("{hits}/{total} positions reproduced");
     assert!(hits as f64 >= 0.9 * total as f64, "{hits}/{total} positions reproduced");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_denoiser_on_frozen_minilm_features_saves_and_reloads_its_encoder() {
+    let _serial = crate::common::serial();
+    let device = Default::default();
+    let dir = tmp("reload");
+    train_frozen(10, &dir);
+    assert!(!dir.join("vocabulary.json").exists(), "a frozen encoder has no vocabulary");
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(saved["text_encoder"], format!("minilm:{}", encoder_dir().display()));
+
+    let trained = load_run::<B>(&dir, &device).unwrap();
+    assert!(matches!(trained.model, DiffusionModel::Frozen(_)));
+    let schedule = trained.log_schedule(&device);
     // A caption the training never saw is encoded by the reloaded encoder.
     let unseen = sample(
         &trained.model,

@@ -1,6 +1,6 @@
 //! The acceptance toy: a tiny model trained on three captions, each with a fixed token sequence, must
-//! reproduce those sequences from their captions in at least 90% of positions. Also resumption and the sampler's
-//! contracts (guidance 1, fixed length, inpainting, seeds) on the trained model.
+//! reproduce those sequences from their captions in at least 90% of positions (a heavy test). Also resumption, and
+//! the sampler's contracts (guidance 1, fixed length, inpainting, seeds) on a briefly trained model.
 
 use crate::common::{CODES, N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
@@ -17,17 +17,25 @@ fn tmp(name: &str) -> std::path::PathBuf {
     crate::common::fresh_dir("diffusion", name)
 }
 
-#[test]
-fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
-    let _serial = crate::common::serial();
+/// The toy model trained for `steps` steps in `dir` (logging every `log_every`), loaded back.
+fn trained(steps: u64, log_every: u64, dir: &std::path::Path) -> m2dm_diffusion::train::TrainedDiffusion<B> {
     let device = Default::default();
     let data = dataset();
-    let (config, vocabulary) = config(400).for_data(&data);
+    let (mut config, vocabulary) = config(steps).for_data(&data);
+    config.log_every = log_every;
     let text = TextConditioning::Words(vocabulary);
-    let dir = tmp("toy");
-    let run = RunDir::create(&dir, &serde_json::to_string(&config).unwrap()).unwrap();
+    let run = RunDir::create(dir, &serde_json::to_string(&config).unwrap()).unwrap();
     train::<AB>(&config, &run, &text, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
-    let trained = load_run::<B>(&dir, &device).unwrap();
+    load_run::<B>(dir, &device).unwrap()
+}
+
+#[test]
+#[ignore = "heavy (400 training steps, 1.5 min unoptimised): scripts/test.sh --heavy runs it"]
+fn a_tiny_model_learns_three_captions() {
+    let _serial = crate::common::serial();
+    let device = Default::default();
+    let dir = tmp("toy");
+    let trained = trained(400, 50, &dir);
     let schedule = trained.log_schedule(&device);
 
     // Reproduction, with the full chain and with a fast 25-step one.
@@ -45,7 +53,29 @@ fn a_tiny_model_learns_three_captions_and_the_sampler_keeps_its_contracts() {
         eprintln!("steps {steps:?}: {hits}/{total} positions reproduced");
         assert!(share >= 0.9, "steps {steps:?}: {hits}/{total} positions reproduced");
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
 
+/// The short version of the test above: in 30 steps the training loss falls. And what the sampler promises holds
+/// for any weights, so this briefly trained model shows it.
+#[test]
+fn training_starts_to_learn_and_the_sampler_keeps_its_contracts() {
+    let _serial = crate::common::serial();
+    let device = Default::default();
+    let dir = tmp("contracts");
+    let trained = trained(30, 1, &dir);
+    let log = std::fs::read_to_string(dir.join(m2dm_core::run::LOG_FILE)).unwrap();
+    let losses: Vec<f64> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "train")
+        .filter_map(|v| v["loss"].as_f64())
+        .collect();
+    assert_eq!(losses.len(), 30, "{log}");
+    let mean = |l: &[f64]| l.iter().sum::<f64>() / l.len() as f64;
+    let (first, last) = (mean(&losses[..5]), mean(&losses[25..]));
+    assert!(last < 0.9 * first, "the training loss went from {first:.3} to {last:.3} in 30 steps");
+    let schedule = trained.log_schedule(&device);
     let request = SampleRequest::new("a person walks forward");
     // A seed gives the same tokens; another seed may not, but the call is deterministic.
     let base = SampleConfig { steps: Some(10), seed: 5, ..SampleConfig::default() };

@@ -5,8 +5,7 @@
 //!
 //! The method, and how it relates to the reference's `scipy.linalg.sqrtm`, is documented at [`frechet_distance`].
 
-use faer::{Mat, Side};
-
+use super::symmetric::{Matrix, eigen, scatter};
 use crate::{Embeddings, Error};
 
 /// Mean and sample covariance (`N − 1` normalisation) of a set of embeddings, in `f64`.
@@ -14,7 +13,7 @@ use crate::{Embeddings, Error};
 pub struct GaussianStats {
     mean: Vec<f64>,
     /// `dim × dim`, exactly symmetric.
-    covariance: Mat<f64>,
+    covariance: Matrix,
 }
 
 impl GaussianStats {
@@ -39,11 +38,12 @@ impl GaussianStats {
             *m /= rows as f64;
         }
         // [rows, dim]
-        let centred = Mat::from_fn(rows, dim, |i, j| f64::from(embeddings.row(i)[j]) - mean[j]);
+        let centred: Vec<f64> =
+            (0..rows).flat_map(|i| embeddings.row(i).iter().zip(&mean).map(|(&x, m)| f64::from(x) - m)).collect();
         // [dim, dim]
-        let scatter = centred.transpose() * &centred;
+        let scatter = scatter(&centred, dim);
         let scale = 1.0 / (rows - 1) as f64;
-        let covariance = Mat::from_fn(dim, dim, |i, j| 0.5 * (scatter[(i, j)] + scatter[(j, i)]) * scale);
+        let covariance = Matrix::from_fn(dim, |i, j| scatter.at(i, j) * scale);
         Ok(Self { mean, covariance })
     }
 
@@ -59,14 +59,13 @@ impl GaussianStats {
 
     /// The covariance, row-major `dim × dim`.
     pub fn covariance(&self) -> Vec<f64> {
-        let dim = self.dim();
-        (0..dim * dim).map(|k| self.covariance[(k / dim, k % dim)]).collect()
+        self.covariance.clone().into_vec()
     }
 }
 
 /// Sum of the eigenvalues of a symmetric matrix, each clamped at 0 and square-rooted.
-fn trace_sqrt_psd(matrix: &Mat<f64>, what: &'static str) -> Result<f64, Error> {
-    let eigenvalues = matrix.self_adjoint_eigenvalues(Side::Lower).map_err(|_| Error::NoConvergence { what })?;
+fn trace_sqrt_psd(matrix: &Matrix, what: &'static str) -> Result<f64, Error> {
+    let (eigenvalues, _) = eigen(matrix, false).map_err(|()| Error::NoConvergence { what })?;
     Ok(eigenvalues.iter().map(|&l| l.max(0.0).sqrt()).sum())
 }
 
@@ -111,18 +110,13 @@ fn unclamped(first: &GaussianStats, second: &GaussianStats) -> Result<f64, Error
         return Err(Error::WidthMismatch { left: dim, right: second.dim() });
     }
     let mean_term: f64 = first.mean.iter().zip(&second.mean).map(|(a, b)| (a - b) * (a - b)).sum();
-    let trace = |m: &Mat<f64>| (0..dim).map(|i| m[(i, i)]).sum::<f64>();
-    let traces = trace(&first.covariance) + trace(&second.covariance);
+    let traces = first.covariance.trace() + second.covariance.trace();
 
-    let eigen = first
-        .covariance
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| Error::NoConvergence { what: "the first covariance" })?;
-    let (u, s) = (eigen.U(), eigen.S().column_vector());
+    let (s, u) = eigen(&first.covariance, true).map_err(|()| Error::NoConvergence { what: "the first covariance" })?;
+    let u = u.ok_or(Error::NoConvergence { what: "the first covariance" })?;
     // [dim, dim]: U diag(√s), so that Σ₁^½ = W Uᵀ.
-    let w = Mat::from_fn(dim, dim, |i, j| u[(i, j)] * s[j].max(0.0).sqrt());
-    let inner = w.transpose() * &second.covariance * &w;
-    let inner = Mat::from_fn(dim, dim, |i, j| 0.5 * (inner[(i, j)] + inner[(j, i)]));
+    let w = Matrix::from_fn(dim, |i, j| u.at(i, j) * s[j].max(0.0).sqrt());
+    let inner = w.transpose_mul(&second.covariance.mul(&w)).symmetrised();
     let trace_sqrt = trace_sqrt_psd(&inner, "Σ₁^½ Σ₂ Σ₁^½")?;
     Ok(mean_term + traces - 2.0 * trace_sqrt)
 }

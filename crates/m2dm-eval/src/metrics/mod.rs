@@ -14,6 +14,7 @@ mod fid;
 mod matching;
 mod report;
 mod sampling;
+mod symmetric;
 
 pub use distance::euclidean_distance_matrix;
 pub use fid::{GaussianStats, fid, frechet_distance};

@@ -101,13 +101,14 @@ fn resuming_gives_the_uninterrupted_model_and_the_run_loads_back() {
     assert!(t.iter().all(|x| x.is_finite()));
 }
 
-#[test]
-fn training_separates_the_training_pairs() {
+/// R-Precision (top 1..3) on the training pairs of an untrained evaluator and of one trained for `steps` steps
+/// (30 steps do not separate them yet; 80 do, in half a minute unoptimised).
+fn separation(steps: u64) -> ([f64; 3], [f64; 3]) {
     let _turn = crate::backend_rng();
     let data = dataset(40, 2);
     let device = Default::default();
     let tmp = tempfile::tempdir().unwrap();
-    let c = EvaluatorTrainConfig { batch_size: 16, lr: 5e-3, ..config(80) };
+    let c = EvaluatorTrainConfig { batch_size: 16, lr: 5e-3, ..config(steps) };
     let run = RunDir::create(tmp.path(), &serde_json::to_string(&c).unwrap()).unwrap();
     let untrained = {
         let captions = data.items().iter().flat_map(|i| i.captions.iter());
@@ -117,10 +118,18 @@ fn training_separates_the_training_pairs() {
         validate(&nets, &vocab, &c.model, &data, 2, c.seed, &device).unwrap()
     };
     let s = train::<AB>(&c, &run, &data, &data, &device, &mut Silent, None).unwrap();
-    let r1 = s.validation.r_precision[0];
-    eprintln!("R@1 untrained {:?}, trained {:?}", untrained.r_precision, s.validation.r_precision);
+    eprintln!(
+        "{steps} steps: R-precision untrained {:?}, trained {:?}",
+        untrained.r_precision, s.validation.r_precision
+    );
+    (untrained.r_precision, s.validation.r_precision)
+}
+
+#[test]
+fn training_separates_the_training_pairs() {
+    let (untrained, trained) = separation(80);
     // Chance is 1/32 and an untrained evaluator is near it; 80 small steps reach several times chance (the
     // small preset on the 2000-clip synthetic set reaches R@1 ≈ 0.8, see the README).
-    assert!(r1 >= 0.1, "R@1 after training {r1} (untrained {:?})", untrained.r_precision);
-    assert!(s.validation.r_precision[2] > untrained.r_precision[2] + 0.1);
+    assert!(trained[0] >= 0.1, "R@1 after training {} (untrained {untrained:?})", trained[0]);
+    assert!(trained[2] > untrained[2] + 0.1);
 }

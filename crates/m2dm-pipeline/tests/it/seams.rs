@@ -58,6 +58,8 @@ fn largest(joints: &Joints, range: std::ops::Range<usize>) -> f32 {
 /// The real motions' 99th percentile is printed beside them: the shipped model's own motion exceeds it
 /// (README says by how much), so it is not the bar here.
 #[test]
+#[ignore = "heavy (26 s unoptimised, many edits and compositions): scripts/test.sh --heavy runs it; the edit \
+            tests check each kind of seam's continuity"]
 fn seams_are_no_rougher_than_the_models_own_motion() {
     let g = crate::shipped();
     let p99 = real_p99();
