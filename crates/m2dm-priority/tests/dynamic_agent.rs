@@ -89,6 +89,23 @@ fn micro_config(steps: u64) -> DynamicConfig {
     }
 }
 
+/// The short version of the test below: 15 REINFORCE steps already beat masking at random (by 19% when written).
+#[test]
+fn a_few_steps_of_training_beat_random_masking() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let config = micro_config(15);
+    let run = RunDir::create(dir.path(), &serde_json::to_string(&config).unwrap()).unwrap();
+    let (train_data, held_out) = (sequences(200, 1), sequences(32, 2));
+    let device = Default::default();
+    let summary =
+        train::<TestAutodiffBackend, _>(&config, &run, &Planted, &train_data, &held_out, &device, &mut Silent, None)
+            .unwrap();
+    let e = summary.evaluation;
+    eprintln!("{e:?}");
+    assert!(e.agent.cumulative < 0.9 * e.random.cumulative, "{e:?}");
+}
+
 #[test]
 #[ignore = "heavy (60 REINFORCE steps, 20 s unoptimised): scripts/test.sh --heavy runs it"]
 fn the_agent_learns_to_mask_the_planted_codes_last() {
