@@ -25,6 +25,32 @@ fn ok(args: &[&str]) -> std::process::Output {
     o
 }
 
+/// `m2dm eval` of the run `diffusion` with the micro settings: 2 replications of 32 items, MModality 2 texts x 3, 2
+/// sampling steps. The evaluator's path is item 4 and `--max-items`' value item 10.
+fn eval_args<'a>(diffusion: &'a Path, evaluator: &'a Path, data: &'a Path) -> Vec<&'a str> {
+    vec![
+        "eval",
+        "--model",
+        s(diffusion),
+        "--evaluator",
+        s(evaluator),
+        "--data",
+        s(data),
+        "--replications",
+        "2",
+        "--max-items",
+        "32",
+        "--mm-texts",
+        "2",
+        "--mm-repeats",
+        "3",
+        "--mm-times",
+        "2",
+        "--steps",
+        "2",
+    ]
+}
+
 /// Synthetic data, a micro VQ-VAE, a micro diffusion run and a micro evaluator.
 fn setup(tmp: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let data = tmp.join("synth");
@@ -93,27 +119,7 @@ fn train_an_evaluator_and_run_the_protocol() {
     let o = ok(&["train", "evaluator", "--data", s(&data), "--out", s(&evaluator), "--resume"]);
     assert_eq!(serde_json::from_slice::<Value>(&o.stdout).unwrap()["new_steps"], 0);
 
-    let args = [
-        "eval",
-        "--model",
-        s(&diffusion),
-        "--evaluator",
-        s(&evaluator),
-        "--data",
-        s(&data),
-        "--replications",
-        "2",
-        "--max-items",
-        "32",
-        "--mm-texts",
-        "2",
-        "--mm-repeats",
-        "3",
-        "--mm-times",
-        "2",
-        "--steps",
-        "2",
-    ];
+    let args = eval_args(&diffusion, &evaluator, &data);
     let o = ok(&args);
     let report: Value = serde_json::from_str(&stdout(&o)).unwrap();
     let rows: Vec<&str> = report["rows"].as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
@@ -159,27 +165,7 @@ fn train_an_evaluator_and_run_the_protocol() {
 fn the_protocol_is_seeded_and_scores_runs_side_by_side_composed_and_paraphrased() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, diffusion, evaluator) = setup(tmp.path());
-    let args = [
-        "eval",
-        "--model",
-        s(&diffusion),
-        "--evaluator",
-        s(&evaluator),
-        "--data",
-        s(&data),
-        "--replications",
-        "2",
-        "--max-items",
-        "32",
-        "--mm-texts",
-        "2",
-        "--mm-repeats",
-        "3",
-        "--mm-times",
-        "2",
-        "--steps",
-        "2",
-    ];
+    let args = eval_args(&diffusion, &evaluator, &data);
     let report: Value = serde_json::from_str(&stdout(&ok(&args))).unwrap();
 
     // The same seed gives the same report (up to the time taken).

@@ -8,7 +8,7 @@ use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::run::{RunDir, Silent};
 use m2dm_priority::dynamic::{
-    DynamicConfig, ErrorModel, MaskGroup, MaskingPolicyConfig, VqErrorModel, agent_orders, load_run,
+    DynamicConfig, DynamicSummary, ErrorModel, MaskGroup, MaskingPolicyConfig, VqErrorModel, agent_orders, load_run,
     masking_step_priorities, order_errors, train,
 };
 use m2dm_priority::{Error, Measure};
@@ -89,19 +89,31 @@ fn micro_config(steps: u64) -> DynamicConfig {
     }
 }
 
+/// An agent trained for `steps` steps in `dir` against the planted costs, with its training and held-out sequences.
+fn train_planted(steps: u64, dir: &std::path::Path) -> (DynamicSummary, Vec<Vec<usize>>, Vec<Vec<usize>>) {
+    let config = micro_config(steps);
+    let run = RunDir::create(dir, &serde_json::to_string(&config).unwrap()).unwrap();
+    let (train_data, held_out) = (sequences(200, 1), sequences(32, 2));
+    let summary = train::<TestAutodiffBackend, _>(
+        &config,
+        &run,
+        &Planted,
+        &train_data,
+        &held_out,
+        &Default::default(),
+        &mut Silent,
+        None,
+    )
+    .unwrap();
+    (summary, train_data, held_out)
+}
+
 /// The short version of the test below: 15 REINFORCE steps already beat masking at random (by 19% when written).
 #[test]
 fn a_few_steps_of_training_beat_random_masking() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let config = micro_config(15);
-    let run = RunDir::create(dir.path(), &serde_json::to_string(&config).unwrap()).unwrap();
-    let (train_data, held_out) = (sequences(200, 1), sequences(32, 2));
-    let device = Default::default();
-    let summary =
-        train::<TestAutodiffBackend, _>(&config, &run, &Planted, &train_data, &held_out, &device, &mut Silent, None)
-            .unwrap();
-    let e = summary.evaluation;
+    let e = train_planted(15, dir.path()).0.evaluation;
     eprintln!("{e:?}");
     assert!(e.agent.cumulative < 0.9 * e.random.cumulative, "{e:?}");
 }
@@ -111,13 +123,8 @@ fn a_few_steps_of_training_beat_random_masking() {
 fn the_agent_learns_to_mask_the_planted_codes_last() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let config = micro_config(60);
-    let run = RunDir::create(dir.path(), &serde_json::to_string(&config).unwrap()).unwrap();
-    let (train_data, held_out) = (sequences(200, 1), sequences(32, 2));
+    let (summary, train_data, held_out) = train_planted(60, dir.path());
     let device = Default::default();
-    let summary =
-        train::<TestAutodiffBackend, _>(&config, &run, &Planted, &train_data, &held_out, &device, &mut Silent, None)
-            .unwrap();
     let e = summary.evaluation;
     // Greedy is optimal here (costs add up): the agent must be close to it and far from random.
     assert!(e.agent_over_greedy < 1.05, "{e:?}");
