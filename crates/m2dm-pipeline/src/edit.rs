@@ -455,7 +455,7 @@ impl<B: Backend> Generator<B> {
     }
 }
 
-/// Frames either side of a compose boundary that [`smooth_around`] blends.
+/// Frames either side of a compose boundary that `smooth_around` blends.
 pub const BLEND_FRAMES: usize = 8;
 
 /// Low-passes the features around frame `boundary` (a Gaussian of σ = 1.5 frames, frames clamped at the ends),

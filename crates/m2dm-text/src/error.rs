@@ -85,7 +85,7 @@ fn checkpoint_mismatch(missing: &[String], misshapen: &[MisshapenTensor]) -> Str
 }
 
 impl Error {
-    /// Shorthand for m2dm-core's [`m2dm_core::Error::Invalid`](m2dm_core::Error::Invalid).
+    /// Shorthand for m2dm-core's [`m2dm_core::Error::Invalid`].
     pub fn invalid(what: impl Into<String>, problem: impl Into<String>) -> Error {
         Error::Core(m2dm_core::Error::invalid(what, problem))
     }

@@ -60,7 +60,7 @@ pub trait TextEncoder<B: Backend> {
     ///
     /// # Errors
     ///
-    /// [`Error::EmptyCaption`](crate::Error::EmptyCaption) naming the first caption that is empty after trimming
-    /// (or has no words), and [`m2dm_core::Error::Invalid`](crate::Error::Invalid) for an empty batch.
+    /// [`Error::EmptyCaption`] naming the first caption that is empty after trimming (or has no words), and
+    /// [`m2dm_core::Error::Invalid`] (as [`Error::Core`]) for an empty batch.
     fn encode(&self, texts: &[&str], device: &B::Device) -> Result<TextFeatures<B>>;
 }

@@ -2,7 +2,7 @@
 //! mask its tokens one at a time so that the VQ decoder's reconstruction error of the partly masked sequence stays
 //! low for as long as possible. Codes it masks late are important.
 //!
-//! - [`env`]: the environment (the error of a partly masked sequence, [`VqErrorModel`]), episodes and their
+//! - [`env`](mod@env): the environment (the error of a partly masked sequence, [`VqErrorModel`]), episodes and their
 //!   cumulative error, the random and greedy baselines, cutting sequences into episodes ([`chunk_sequences`]).
 //! - [`policy`]: the small transformer policy ([`MaskingPolicy`]).
 //! - [`train`](mod@train): REINFORCE with a leave-one-out baseline, generic over `B: AutodiffBackend`, with a JSONL
