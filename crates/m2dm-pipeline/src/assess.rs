@@ -12,18 +12,16 @@ use m2dm_diffusion::{Coefficients, PerCodeSchedule, ScheduleConfig};
 use m2dm_motion_io::plot::{Curve, curves_png, histogram_png};
 use m2dm_priority::dynamic::{self, DynamicConfig, DynamicSummary, VqErrorModel, agent_orders, chunk_sequences};
 use m2dm_priority::{CodeFrequencies, Measure, Priorities, static_priorities};
-use m2dm_vq::train::VqTrainConfig;
 use serde::Serialize;
 
-use crate::error::{Error, Result, loading};
+use crate::error::{Error, Result};
 
 /// The codebook size `K` of the VQ-VAE run `vq` (from its config).
 ///
 /// # Errors
 /// [`Error::Load`] when `vq` is not a VQ-VAE run.
 pub fn codebook_size(vq: &Path) -> Result<usize> {
-    let config: VqTrainConfig = RunDir::open(vq).and_then(|r| r.config()).map_err(loading("the VQ-VAE run", vq))?;
-    Ok(config.model.codebook_size)
+    Ok(crate::training::vq_config(vq)?.model.codebook_size)
 }
 
 /// The non-empty token sequences of a token file, as code ids, for a codebook of `codebook_size` codes.
