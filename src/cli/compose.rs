@@ -14,7 +14,7 @@ use m2dm_pipeline::{Composed, Generator, Segment, TimelineSegment, parse_segment
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::output::OutputArgs;
+use crate::cli::output::{OutputArgs, SampledBy, SampledWith};
 use crate::cli::sampling::SamplingArgs;
 
 /// Arguments of `m2dm compose`.
@@ -46,17 +46,11 @@ pub struct ComposeArgs {
 struct Params<'a> {
     generator: &'static str,
     segments: &'a [TimelineSegment],
-    seed: u64,
-    steps: usize,
-    diffusion_steps: usize,
-    guidance: f32,
-    truncation: f32,
-    temperature: f32,
+    #[serde(flatten)]
+    sampled_with: SampledWith,
     frames: usize,
-    schedule: &'static str,
-    text_encoder: &'a str,
-    model: &'a str,
-    backend: &'static str,
+    #[serde(flatten)]
+    sampled_by: SampledBy,
 }
 
 /// Run `m2dm compose`.
@@ -82,21 +76,12 @@ pub fn run(args: ComposeArgs) -> anyhow::Result<ExitCode> {
     let t = Instant::now();
     let Composed { motion, segments } = generator.compose(&segments, &config).context("cannot compose the timeline")?;
     let sampled_in = t.elapsed().as_secs_f64();
-    let (model, text_encoder) = (generator.dir().display().to_string(), generator.text_encoder());
     let params = Params {
         generator: command,
         segments: &segments,
-        seed: config.seed,
-        steps: config.steps.unwrap_or(diffusion_steps),
-        diffusion_steps,
-        guidance: args.sampling.guidance,
-        truncation: args.sampling.truncation,
-        temperature: args.sampling.temperature,
+        sampled_with: SampledWith::new(&config, diffusion_steps),
         frames: motion.frames(),
-        schedule: generator.schedule_name(),
-        text_encoder: &text_encoder,
-        model: &model,
-        backend: backend::NAME,
+        sampled_by: SampledBy::new(&generator),
     };
     let titles = segments.iter().map(|s| (s.start, s.text.clone())).collect();
     let (tokens, frames) = (motion.sampled.tokens.len(), motion.frames());

@@ -18,7 +18,7 @@ use m2dm_pipeline::{Generator, SampleConfig, Span};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
-use crate::cli::output::OutputArgs;
+use crate::cli::output::{OutputArgs, SampledBy, SampledWith};
 use crate::cli::sampling::SamplingArgs;
 use crate::cli::values::span;
 
@@ -64,23 +64,16 @@ pub struct GenerateArgs {
 const GENERATOR: &str = GENERATORS[0];
 
 /// `params.json`: what produced a sample.
-#[derive(Clone, Serialize)]
+#[derive(Serialize)]
 struct Params<'a> {
     generator: &'static str,
     text: &'a str,
-    seed: u64,
-    steps: usize,
-    diffusion_steps: usize,
-    guidance: f32,
-    truncation: f32,
-    temperature: f32,
+    #[serde(flatten)]
+    sampled_with: SampledWith,
     length_frames: Option<usize>,
     frames: usize,
-    schedule: &'static str,
-    /// The text encoder the model conditions on (`builtin`, `clip:DIR`, `minilm:DIR`).
-    text_encoder: &'a str,
-    model: &'a str,
-    backend: &'static str,
+    #[serde(flatten)]
+    sampled_by: &'a SampledBy,
     /// The motion edited (`--edit`) or continued (`--prefix`).
     #[serde(skip_serializing_if = "Option::is_none")]
     source: Option<String>,
@@ -128,8 +121,7 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
     let config = args.sampling.config(args.seed);
     let diffusion_steps = generator.diffusion_steps();
     config.validate(diffusion_steps)?;
-    let model = generator.dir().display().to_string();
-    let text_encoder = generator.text_encoder();
+    let sampled_by = SampledBy::new(generator);
     let dim = generator.layout().dim();
     let (mode, source) = match (&args.edit, args.span, &args.prefix) {
         (Some(path), Some(span), _) => (Mode::Edit { source: read_source(path, "--edit", dim)?, span }, Some(path)),
@@ -174,18 +166,10 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
         let params = Params {
             generator: GENERATOR,
             text: &args.text,
-            seed: config.seed,
-            steps: config.steps.unwrap_or(diffusion_steps),
-            diffusion_steps,
-            guidance: args.sampling.guidance,
-            truncation: args.sampling.truncation,
-            temperature: args.sampling.temperature,
+            sampled_with: SampledWith::new(&config, diffusion_steps),
             length_frames: args.length,
             frames: motion.frames(),
-            schedule: generator.schedule_name(),
-            text_encoder: &text_encoder,
-            model: &model,
-            backend: backend::NAME,
+            sampled_by: &sampled_by,
             source: shown.clone(),
             span: args.span.map(|s| s.to_string()),
             prefix_frames,

@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use m2dm_pipeline::{Generator, Motion, folder};
+use m2dm_pipeline::{Generator, Motion, SampleConfig, folder};
 use serde::Serialize;
 
-use crate::backend::Backend;
+use crate::backend::{self, Backend};
 
 /// The output flags of `generate` and `compose`.
 #[derive(Debug, Args)]
@@ -44,5 +44,52 @@ impl OutputArgs {
     ) -> anyhow::Result<()> {
         let gif_size = (!self.no_render).then_some(self.gif_size);
         Ok(folder::write_motion(generator, motion, params, titles, dir, gif_size)?)
+    }
+}
+
+/// What every `params.json` records of how a motion was sampled (flattened into each command's own).
+#[derive(Clone, Serialize)]
+pub struct SampledWith {
+    seed: u64,
+    steps: usize,
+    diffusion_steps: usize,
+    guidance: f32,
+    truncation: f32,
+    temperature: f32,
+}
+
+impl SampledWith {
+    /// The settings of `config` for a model of `diffusion_steps` steps.
+    pub fn new(config: &SampleConfig, diffusion_steps: usize) -> SampledWith {
+        SampledWith {
+            seed: config.seed,
+            steps: config.steps.unwrap_or(diffusion_steps),
+            diffusion_steps,
+            guidance: config.guidance,
+            truncation: config.truncation,
+            temperature: config.temperature,
+        }
+    }
+}
+
+/// What every `params.json` records of the model that sampled a motion (flattened into each command's own).
+#[derive(Serialize)]
+pub struct SampledBy {
+    schedule: &'static str,
+    /// The text encoder the model conditions on (`builtin`, `clip:DIR`, `minilm:DIR`).
+    text_encoder: String,
+    model: String,
+    backend: &'static str,
+}
+
+impl SampledBy {
+    /// `generator`'s schedule, text encoder and run directory, and the backend.
+    pub fn new(generator: &Generator<Backend>) -> SampledBy {
+        SampledBy {
+            schedule: generator.schedule_name(),
+            text_encoder: generator.text_encoder(),
+            model: generator.dir().display().to_string(),
+            backend: backend::NAME,
+        }
     }
 }
