@@ -29,8 +29,7 @@ use m2dm_core::npy::write_atomic;
 use m2dm_core::synth::{SynthConfig, write_dataset};
 use m2dm_pipeline::Generator;
 use m2dm_pipeline::demo::{
-    DemoReport, PROMPTS, Plan, QualityBar, STAGES, StageState, Timings, data_state, prepare, priority_state, rows_json,
-    slug, stage_state,
+    DemoReport, PROMPTS, Plan, STAGES, StageState, Timings, data_state, prepare, priority_state, slug, stage_state,
 };
 use m2dm_pipeline::protocol::{evaluate, table};
 
@@ -331,11 +330,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     t.samples = samples_started.elapsed().as_secs_f64();
     t.total = started.elapsed().as_secs_f64();
 
-    let demo = DemoReport { plan: &plan, report: &report, timings: &t, backend: backend::NAME };
+    let demo = DemoReport::new(&plan, &report, &t, backend::NAME);
     write_atomic(&out.join("report.json"), serde_json::to_string_pretty(&demo.json())?.as_bytes())?;
     write_atomic(&out.join("REPORT.md"), demo.markdown().as_bytes())?;
     eprintln!("\n{}", table(&report.rows));
-    eprintln!("quality bar {}", QualityBar::of(&rows_json(&report)).sentence());
+    eprintln!("quality bar {}", demo.quality_bar().sentence());
     eprintln!(
         "demo finished in {:.0} s: {} and {}",
         t.total,

@@ -30,13 +30,7 @@ pub fn codebook_size(vq: &Path) -> Result<usize> {
 /// [`Error::TokenCodebook`] when the file comes from another codebook, [`Error::NoSequences`] when it holds no
 /// non-empty sequence.
 pub fn token_sequences(file: &TokenFile, codebook_size: usize) -> Result<Vec<Vec<usize>>> {
-    if file.header.codebook_size != codebook_size {
-        return Err(Error::TokenCodebook {
-            split: file.header.split.clone(),
-            expected: codebook_size,
-            found: file.header.codebook_size,
-        });
-    }
+    crate::data::check_codebook(file, codebook_size)?;
     let sequences: Vec<Vec<usize>> = file
         .sequences()
         .map(|s| s.iter().map(|&t| t as usize).collect())

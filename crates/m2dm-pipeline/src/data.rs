@@ -75,6 +75,15 @@ pub fn split_tokens<B: Backend>(vq_run: &Path, data: &Path, split: Split, device
 /// # Errors
 /// [`Error::TokenCodebook`] when the file comes from another codebook; a bad item.
 pub fn token_dataset(file: &TokenFile, codebook_size: usize) -> Result<(TokenDataset, usize)> {
+    check_codebook(file, codebook_size)?;
+    Ok(TokenDataset::from_token_file(file)?)
+}
+
+/// Checks that a token file comes from a codebook of `codebook_size` codes.
+///
+/// # Errors
+/// [`Error::TokenCodebook`] when it does not.
+pub(crate) fn check_codebook(file: &TokenFile, codebook_size: usize) -> Result<()> {
     if file.header.codebook_size != codebook_size {
         return Err(Error::TokenCodebook {
             split: file.header.split.clone(),
@@ -82,5 +91,5 @@ pub fn token_dataset(file: &TokenFile, codebook_size: usize) -> Result<(TokenDat
             found: file.header.codebook_size,
         });
     }
-    Ok(TokenDataset::from_token_file(file)?)
+    Ok(())
 }

@@ -356,26 +356,35 @@ fn fmt(v: Option<f64>) -> String {
 /// What the demo ends with: the evaluation, its bar and the timings, for the `backend` it ran on.
 #[derive(Debug, Clone)]
 pub struct DemoReport<'a> {
-    /// The plan.
-    pub plan: &'a Plan,
-    /// The evaluation.
-    pub report: &'a Report,
-    /// The stage timings.
-    pub timings: &'a Timings,
-    /// The backend's name.
-    pub backend: &'a str,
+    plan: &'a Plan,
+    report: &'a Report,
+    timings: &'a Timings,
+    backend: &'a str,
+    /// The evaluation's rows as report.json has them.
+    rows: Value,
+    bar: QualityBar,
 }
 
-impl DemoReport<'_> {
+impl<'a> DemoReport<'a> {
+    /// The report of `plan`'s evaluation `report`, with the stage `timings`, on `backend`.
+    pub fn new(plan: &'a Plan, report: &'a Report, timings: &'a Timings, backend: &'a str) -> DemoReport<'a> {
+        let rows = rows_json(report);
+        let bar = QualityBar::of(&rows);
+        DemoReport { plan, report, timings, backend, rows, bar }
+    }
+
+    /// The quality bar of the evaluation.
+    pub fn quality_bar(&self) -> &QualityBar {
+        &self.bar
+    }
+
     /// `report.json`: `rows.<row>.<metric> = {mean, ci95}`, the quality bar, the timings, the settings and the
     /// sample files.
     pub fn json(&self) -> Value {
-        let rows = rows_json(self.report);
-        let bar = QualityBar::of(&rows);
         json!({
             "plan": self.plan,
-            "rows": rows,
-            "quality_bar": bar,
+            "rows": self.rows,
+            "quality_bar": self.bar,
             "timings_s": self.timings,
             "evaluation": { "settings": self.report.settings, "seconds": self.report.seconds },
             "samples": PROMPTS.iter().map(|p| json!({
@@ -390,8 +399,7 @@ impl DemoReport<'_> {
 
     /// `REPORT.md`: the table, the bar, the example prompts' GIFs, the settings and the timings.
     pub fn markdown(&self) -> String {
-        let (plan, st, t) = (self.plan, &self.report.settings, self.timings);
-        let bar = QualityBar::of(&rows_json(self.report));
+        let (plan, st, t, bar) = (self.plan, &self.report.settings, self.timings, &self.bar);
         let mut s = String::from("# m2dm demo report\n\n");
         s.push_str(&format!(
             "The whole pipeline on the built-in synthetic data ({} plan, seed {}, {} backend), written by `m2dm \

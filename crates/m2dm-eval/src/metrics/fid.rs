@@ -5,7 +5,7 @@
 //!
 //! The method, and how it relates to the reference's `scipy.linalg.sqrtm`, is documented at [`frechet_distance`].
 
-use super::symmetric::{Matrix, eigen, scatter};
+use super::symmetric::{Matrix, eigen, eigenvalues, scatter};
 use crate::{Embeddings, Error};
 
 /// Mean and sample covariance (`N − 1` normalisation) of a set of embeddings, in `f64`.
@@ -65,8 +65,8 @@ impl GaussianStats {
 
 /// Sum of the eigenvalues of a symmetric matrix, each clamped at 0 and square-rooted.
 fn trace_sqrt_psd(matrix: &Matrix, what: &'static str) -> Result<f64, Error> {
-    let (eigenvalues, _) = eigen(matrix, false).map_err(|()| Error::NoConvergence { what })?;
-    Ok(eigenvalues.iter().map(|&l| l.max(0.0).sqrt()).sum())
+    let values = eigenvalues(matrix).map_err(|()| Error::NoConvergence { what })?;
+    Ok(values.iter().map(|&l| l.max(0.0).sqrt()).sum())
 }
 
 /// The Fréchet distance `|μ₁ − μ₂|² + Tr(Σ₁ + Σ₂ − 2 (Σ₁Σ₂)^½)` between two Gaussians, by symmetric
@@ -112,8 +112,7 @@ fn unclamped(first: &GaussianStats, second: &GaussianStats) -> Result<f64, Error
     let mean_term: f64 = first.mean.iter().zip(&second.mean).map(|(a, b)| (a - b) * (a - b)).sum();
     let traces = first.covariance.trace() + second.covariance.trace();
 
-    let (s, u) = eigen(&first.covariance, true).map_err(|()| Error::NoConvergence { what: "the first covariance" })?;
-    let u = u.ok_or(Error::NoConvergence { what: "the first covariance" })?;
+    let (s, u) = eigen(&first.covariance).map_err(|()| Error::NoConvergence { what: "the first covariance" })?;
     // [dim, dim]: U diag(√s), so that Σ₁^½ = W Uᵀ.
     let w = Matrix::from_fn(dim, |i, j| u.at(i, j) * s[j].max(0.0).sqrt());
     let inner = w.transpose_mul(&second.covariance.mul(&w)).symmetrised();

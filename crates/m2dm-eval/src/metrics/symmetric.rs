@@ -95,29 +95,50 @@ pub(crate) fn scatter(rows: &[f64], n: usize) -> Matrix {
     Matrix { n, data: out }
 }
 
-/// Eigenvalues (ascending) of a symmetric matrix, and with `vectors` its orthonormal eigenvectors: column `j` of
-/// the returned matrix belongs to eigenvalue `j`. Only the lower triangle of `a` is read.
+/// Eigenvalues (ascending) of a symmetric matrix and its orthonormal eigenvectors: column `j` of the matrix belongs
+/// to eigenvalue `j`. Only the lower triangle of `a` is read.
 ///
 /// # Errors
 /// `Err(())` when the QL iteration does not converge (30 iterations per eigenvalue, as EISPACK; it does not
 /// happen on finite input in practice).
-#[allow(clippy::many_single_char_names)] // The algorithm's own names.
-pub(crate) fn eigen(a: &Matrix, vectors: bool) -> Result<(Vec<f64>, Option<Matrix>), ()> {
+pub(crate) fn eigen(a: &Matrix) -> Result<(Vec<f64>, Matrix), ()> {
+    let n = a.n;
+    let (d, z) = decompose(a, true)?;
+    let order = ascending(&d);
+    let vectors = Matrix::from_fn(n, |i, j| z[i * n + order[j]]);
+    Ok((order.iter().map(|&k| d[k]).collect(), vectors))
+}
+
+/// Eigenvalues (ascending) of a symmetric matrix, without its vectors (cheaper). Only the lower triangle of `a` is
+/// read.
+///
+/// # Errors
+/// As [`eigen`].
+pub(crate) fn eigenvalues(a: &Matrix) -> Result<Vec<f64>, ()> {
+    let (d, _) = decompose(a, false)?;
+    Ok(ascending(&d).iter().map(|&k| d[k]).collect())
+}
+
+/// The eigenvalues in the QL algorithm's order and, with `vectors`, the eigenvectors in the columns of the
+/// row-major `n × n` result (otherwise its content is meaningless).
+fn decompose(a: &Matrix, vectors: bool) -> Result<(Vec<f64>, Vec<f64>), ()> {
     let n = a.n;
     if n == 0 {
-        return Ok((Vec::new(), vectors.then(|| Matrix { n, data: Vec::new() })));
+        return Ok((Vec::new(), Vec::new()));
     }
     // Working copy; `z[i][j]` at `z[i * n + j]`.
     let mut z = Matrix::from_fn(n, |i, j| if j <= i { a.at(i, j) } else { a.at(j, i) }).data;
     let (mut d, mut e) = (vec![0.0; n], vec![0.0; n]);
     tridiagonalise(&mut z, n, &mut d, &mut e, vectors);
     ql_implicit(&mut z, n, &mut d, &mut e, vectors)?;
-    // Ascending order, vectors with their values.
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&p, &q| d[p].total_cmp(&d[q]));
-    let values = order.iter().map(|&k| d[k]).collect();
-    let vectors = vectors.then(|| Matrix::from_fn(n, |i, j| z[i * n + order[j]]));
-    Ok((values, vectors))
+    Ok((d, z))
+}
+
+/// The indices of `values` in ascending order of value.
+fn ascending(values: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&p, &q| values[p].total_cmp(&values[q]));
+    order
 }
 
 /// Householder reduction of the symmetric `z` to tridiagonal form: diagonal `d`, sub-diagonal `e[1..]` (`e[0] = 0`);
@@ -282,8 +303,7 @@ mod tests {
     fn a_decomposition_rebuilds_its_matrix_with_orthonormal_vectors() {
         for (n, seed) in [(1, 0), (2, 1), (3, 2), (17, 3), (64, 4)] {
             let a = random_symmetric(n, seed);
-            let (values, vectors) = eigen(&a, true).unwrap();
-            let v = vectors.unwrap();
+            let (values, v) = eigen(&a).unwrap();
             assert!(values.windows(2).all(|w| w[0] <= w[1]), "ascending");
             // Vᵀ V = I and V diag(λ) Vᵀ = A.
             let vtv = v.transpose_mul(&v);
@@ -296,8 +316,7 @@ mod tests {
                     assert!((rebuilt.at(i, j) - a.at(i, j)).abs() < 1e-12, "n {n}: A[{i},{j}]");
                 }
             }
-            let (alone, none) = eigen(&a, false).unwrap();
-            assert!(none.is_none());
+            let alone = eigenvalues(&a).unwrap();
             for (x, y) in alone.iter().zip(&values) {
                 assert!((x - y).abs() < 1e-12 * (1.0 + y.abs()), "n {n}: {x} vs {y} without vectors");
             }
@@ -312,17 +331,17 @@ mod tests {
             assert_eq!(got.len(), want.len());
             assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-14), "{got:?} vs {want:?}");
         };
-        close(eigen(&Matrix::from_fn(2, |i, j| if i == j { 2.0 } else { 1.0 }), false).unwrap().0, &[1.0, 3.0]);
+        close(eigenvalues(&Matrix::from_fn(2, |i, j| if i == j { 2.0 } else { 1.0 })).unwrap(), &[1.0, 3.0]);
         let diagonal = Matrix::from_fn(4, |i, j| if i == j { [3.0, -1.0, 7.0, 0.5][i] } else { 0.0 });
-        assert_eq!(eigen(&diagonal, false).unwrap().0, [-1.0, 0.5, 3.0, 7.0]);
-        assert_eq!(eigen(&Matrix::from_fn(3, |_, _| 0.0), true).unwrap().0, [0.0; 3]);
+        assert_eq!(eigenvalues(&diagonal).unwrap(), [-1.0, 0.5, 3.0, 7.0]);
+        assert_eq!(eigen(&Matrix::from_fn(3, |_, _| 0.0)).unwrap().0, [0.0; 3]);
         // The path graph's Laplacian on 5 nodes: 2 − 2 cos(kπ/5), k = 0..4.
         let path = Matrix::from_fn(5, |i, j| match (i, j) {
             _ if i == j => [1.0, 2.0, 2.0, 2.0, 1.0][i],
             _ if i.abs_diff(j) == 1 => -1.0,
             _ => 0.0,
         });
-        let (values, _) = eigen(&path, false).unwrap();
+        let values = eigenvalues(&path).unwrap();
         for (k, v) in values.iter().enumerate() {
             let want = 2.0 - 2.0 * (k as f64 * std::f64::consts::PI / 5.0).cos();
             assert!((v - want).abs() < 1e-14, "{k}: {v} vs {want}");
