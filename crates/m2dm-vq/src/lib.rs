@@ -59,6 +59,7 @@ pub mod bench;
 pub mod config;
 pub mod encoder;
 pub mod error;
+mod latent_pool;
 pub mod loss;
 pub mod model;
 pub mod quantizer;

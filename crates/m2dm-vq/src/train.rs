@@ -17,6 +17,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use burn::module::AutodiffModule;
 use burn::optim::AdamConfig;
 use burn::optim::decay::WeightDecayConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
@@ -30,6 +31,7 @@ use m2dm_core::run::{
 use m2dm_core::{DatasetKind, Features, MotionLayout};
 use serde::{Deserialize, Serialize};
 
+use crate::latent_pool::LatentPool;
 use crate::{CodebookUsage, Error, VqVae, VqVaeConfig};
 
 pub use m2dm_core::run::MODEL_FILE;
@@ -81,10 +83,13 @@ pub struct VqTrainConfig {
 pub enum CodebookInit {
     /// The model's own initialisation (random normal codes).
     Random,
-    /// Each code is set to the encoder output of a random valid token of the first training
+    /// Each code is set to the encoder output of a different valid token of the first training
     /// batches (k-means++-free data initialisation, as vector-quantize-pytorch's `kmeans_init`
-    /// starts). Without it, a randomly initialised encoder maps nearly every token to the same
-    /// code and the codebook collapses before it can learn.
+    /// starts): as many batches are encoded as it takes to find a distinct latent for every code
+    /// (at most four times as many tokens as codes), and latents are drawn without replacement, so
+    /// no two codes start equal (only if the data has fewer distinct latents than codes are the
+    /// rest jittered copies). Without it, a randomly initialised encoder maps nearly every token to
+    /// the same code and the codebook collapses before it can learn.
     Data,
 }
 
@@ -247,27 +252,16 @@ struct StepFigures {
     perplexity: f64,
 }
 
-/// Random valid-token latents of `out`, `n` of them (with repetition when there are fewer).
+/// `n` distinct code vectors from the valid-token latents of `out` ([`LatentPool::draw`]).
 fn sample_latents<B: Backend>(
     out: &crate::VqOutput<B>,
     n: usize,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<Tensor<B, 2>, Error> {
-    use rand::Rng;
-    let [batch, tokens, d] = out.latents.dims();
-    let device = out.latents.device();
-    let values: Vec<f32> = out.latents.clone().into_data().iter::<f32>().collect();
-    let valid: Vec<usize> =
-        (0..batch).flat_map(|b| (0..out.token_lengths[b].min(tokens)).map(move |t| b * tokens + t)).collect();
-    if valid.is_empty() {
-        return Err(Error::Empty("no valid token to take code vectors from"));
-    }
-    let mut picked = Vec::with_capacity(n * d);
-    for _ in 0..n {
-        let row = valid[rng.random_range(0..valid.len())];
-        picked.extend_from_slice(&values[row * d..(row + 1) * d]);
-    }
-    Ok(Tensor::from_data(TensorData::new(picked, [n, d]), &device))
+    let [_, _, d] = out.latents.dims();
+    let mut pool = LatentPool::new(d);
+    pool.add(out);
+    Ok(Tensor::from_data(TensorData::new(pool.draw(n, rng)?, [n, d]), &out.latents.device()))
 }
 
 /// The features of a batch as a `[batch, frames, dim]` tensor; they are moved out of the batch,
@@ -314,11 +308,24 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         if step > 0 || self.config.codebook_init != CodebookInit::Data {
             return Ok(model);
         }
-        let mut batch = self.batcher.batch_at_step(0).ok_or(Error::Empty("no training batch"))?;
-        let x = batch_tensor::<B>(&mut batch, self.device);
-        let out = model.forward(x, &batch.lengths)?;
+        // Latents of the first training batches (the batches of steps 0, 1, …, a pure function of the seed)
+        // until the pool holds a distinct latent for every code, or enough batches were seen for four times
+        // as many tokens as codes; the encoder runs without autodiff.
         let k = model.codebook_size();
-        let vectors = sample_latents(&out, k, &mut self.rng)?.detach();
+        let encoder = model.valid();
+        let mut pool = LatentPool::new(self.config.model.code_dim);
+        let tokens_per_batch = (self.config.batch_size * (self.config.window / model.rate())).max(1);
+        let max_batches = (4 * k).div_ceil(tokens_per_batch) as u64;
+        for step in 0..max_batches.max(1) {
+            if pool.len() >= k {
+                break;
+            }
+            let mut batch = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
+            let x = batch_tensor::<B::InnerBackend>(&mut batch, self.device);
+            pool.add(&encoder.forward(x, &batch.lengths)?);
+        }
+        let rows = pool.draw(k, &mut self.rng)?;
+        let vectors = Tensor::from_data(TensorData::new(rows, [k, self.config.model.code_dim]), self.device);
         let codes: Vec<usize> = (0..k).collect();
         model.restart_codes(&codes, vectors)
     }

@@ -138,3 +138,37 @@ fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
     }
     std::fs::remove_dir_all(&tmp).unwrap();
 }
+
+/// Rows of a codebook that are not bit-equal to an earlier row.
+fn distinct_rows(model: &m2dm_vq::VqVae<NdArray<f32>>) -> usize {
+    let [_, d] = model.codebook().dims();
+    let values: Vec<f32> = model.codebook().into_data().iter::<f32>().collect();
+    values
+        .chunks(d)
+        .map(|r| r.iter().map(|v| v.to_bits()).collect::<Vec<u32>>())
+        .collect::<std::collections::HashSet<_>>()
+        .len()
+}
+
+/// The data initialisation gives every code its own latent even when the codebook is larger than one batch's
+/// tokens (4 crops × 4 tokens = 16 here): from several batches, drawn without replacement, and (when the data
+/// has fewer distinct latents than codes, as 8 short clips at K = 256) jittered copies. One step at a learning
+/// rate too small to move a code keeps the initial codebook.
+#[test]
+fn the_data_initialised_codebook_has_no_duplicate_codes() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let train_data = dataset(0..8);
+    let val_data = dataset(8..10);
+    let device = Default::default();
+    let tmp = std::env::temp_dir().join(format!("m2dm-vq-init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    for k in [64, 256] {
+        let mut config = VqTrainConfig { steps: 1, lr: 1e-12, warmup_steps: 0, val_every: 1, ..config() };
+        config.model = config.model.with_codebook_size(k);
+        let run = RunDir::create(&tmp.join(format!("k{k}")), &serde_json::to_string(&config).unwrap()).unwrap();
+        train::<B>(&config, &run, &train_data, &val_data, &device, &mut Silent, None).unwrap();
+        let trained = load_run::<NdArray<f32>>(run.path(), &device).unwrap();
+        assert_eq!(distinct_rows(&trained.model), k, "K = {k}: duplicate codes after the data initialisation");
+    }
+    std::fs::remove_dir_all(&tmp).unwrap();
+}
