@@ -388,6 +388,7 @@ fn priorities_target() -> Target {
         scores: vec![0.5, 1.5, 1.0, 2.0, 1.0],
         method: m2dm_priority::Method::Static,
         measure: m2dm_priority::Measure::SelfInformation,
+        normalisation: m2dm_priority::Normalisation::Code,
         codebook_size: 4,
         vq_run: Some("runs/vq".into()),
         counts: Some(vec![10, 3, 7, 1]),

@@ -223,3 +223,31 @@ fn train_diffusion_on_a_frozen_text_encoder_from_the_command_line() {
     assert_eq!(params["text_encoder"], recorded);
     assert_eq!(npy::read_f32(&out.join("features.npy")).unwrap().shape, vec![8, 263]);
 }
+
+/// Issue 23's defect, checked at the paper's size: the paper preset's model (K = 8192) with the batch of 32 crops
+/// (512 tokens) that once filled the codebook from one batch, for one step on the built-in synthetic set, leaves at
+/// least 99% of its codes distinct (the old data initialisation, 512 latents drawn with repetition, left at most
+/// 512). The batch is the only change from `--preset paper`, whose batch of 1024 is a GPU's.
+#[test]
+#[ignore = "heavy (a paper-size VQ-VAE step, about two minutes unoptimised): scripts/test.sh --heavy"]
+fn the_paper_preset_starts_with_distinct_codes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run, config) = (tmp.path().join("synth"), tmp.path().join("vq"), tmp.path().join("vq.json"));
+    assert!(m2dm(&["data", "synth", "--out", s(&data), "--clips", "400"]).status.success());
+    let o = m2dm(&["train", "vq", "--preset", "paper", "--data", s(&data), "--out", s(&run), "--print-config"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(c["batch_size"], 1024);
+    c["batch_size"] = 32.into();
+    std::fs::write(&config, c.to_string()).unwrap();
+    let o = m2dm(&["train", "vq", "--config", s(&config), "--steps", "1", "--data", s(&data), "--out", s(&run)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let vq = m2dm_vq::train::load_run::<burn::backend::NdArray<f32>>(&run, &Default::default()).unwrap();
+    assert_eq!(vq.config.steps, 1);
+    let [k, d] = vq.model.codebook().dims();
+    assert_eq!(k, 8192);
+    let values: Vec<f32> = vq.model.codebook().into_data().iter::<f32>().collect();
+    let distinct: std::collections::HashSet<Vec<u32>> =
+        values.chunks(d).map(|r| r.iter().map(|v| v.to_bits()).collect()).collect();
+    assert!(distinct.len() * 100 >= 99 * k, "{} of {k} codes distinct after one step", distinct.len());
+}

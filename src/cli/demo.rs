@@ -36,7 +36,7 @@ use m2dm_pipeline::protocol::{evaluate, table};
 use crate::backend::{self, Backend};
 use crate::cli::generate::{GenerateArgs, write_samples};
 use crate::cli::output::OutputArgs;
-use crate::cli::priority::{StaticArgs, StaticMeasure, static_priority_file};
+use crate::cli::priority::{NormaliseArg, StaticArgs, StaticMeasure, static_priority_file};
 use crate::cli::sampling::SamplingArgs;
 use crate::cli::side_by_side::{Job, run_side_by_side};
 use crate::progress::Bar;
@@ -44,9 +44,10 @@ use crate::progress::Bar;
 /// Arguments of `m2dm demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Output directory: the dataset, every run, the samples, REPORT.md and report.json.
-    #[arg(long, default_value = "demo")]
-    pub out: PathBuf,
+    /// Output directory: the dataset, every run, the samples, REPORT.md and report.json [default: demo, or
+    /// demo-ablation with --ablation].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Smaller everything: finishes in a few minutes, for a first look (the quality bar is not expected to hold).
     #[arg(long)]
     pub quick: bool,
@@ -57,55 +58,66 @@ pub struct DemoArgs {
     /// the full or quick one; its `seed` wins over --seed.
     #[arg(long, conflicts_with_all = ["quick", "seed"])]
     pub plan: Option<PathBuf>,
+    /// The paper's ablation instead (Table 1, Fig. 6): linear, static and dynamic denoisers over 3 seeds on one
+    /// VQ-VAE, and the VQ-VAE with and without l2 + L_orth; ABLATION.md and ablation.json. About an hour on 2
+    /// cores (--quick: a few minutes).
+    #[arg(long, conflicts_with = "plan")]
+    pub ablation: bool,
 }
 
-/// Prints a stage's header: whether it runs, resumes or is kept.
-fn header(number: usize, title: &str, state: StageState) {
+/// Prints a stage's header (stage `number` of `of`): whether it runs, resumes or is kept.
+fn header(number: usize, of: usize, title: &str, state: StageState) {
     match state {
-        StageState::Done => eprintln!("[{number}/{STAGES}] {title}: done already, kept"),
+        StageState::Done => eprintln!("[{number}/{of}] {title}: done already, kept"),
         StageState::Resume | StageState::Damaged => {
-            eprintln!("[{number}/{STAGES}] {title}: resuming from the last checkpoint");
+            eprintln!("[{number}/{of}] {title}: resuming from the last checkpoint");
         }
-        StageState::Fresh => eprintln!("[{number}/{STAGES}] {title}"),
+        StageState::Fresh => eprintln!("[{number}/{of}] {title}"),
     }
 }
 
 /// Prints a stage header and runs it (unless done), returning its seconds.
-fn stage(
-    number: usize,
+pub(crate) fn stage(
+    (number, of): (usize, usize),
     title: &str,
     state: StageState,
     body: impl FnOnce() -> anyhow::Result<()>,
 ) -> anyhow::Result<f64> {
     let started = Instant::now();
-    header(number, title, state);
+    header(number, of, title, state);
     if state == StageState::Done {
         return Ok(0.0);
     }
     body().with_context(|| format!("demo stage {number} ({title})"))?;
     let seconds = started.elapsed().as_secs_f64();
-    eprintln!("[{number}/{STAGES}] {title}: {seconds:.0} s");
+    eprintln!("[{number}/{of}] {title}: {seconds:.0} s");
     Ok(seconds)
 }
 
-/// A training stage of a side-by-side group: its number and title, its run, the `m2dm` arguments it always takes
-/// (its inputs), and those of a fresh run only (a resumed one gets `--resume` instead).
-struct TrainStage {
-    number: usize,
-    title: String,
-    command: &'static [&'static str],
-    run: PathBuf,
-    steps: u64,
-    args: Vec<String>,
-    fresh_args: Vec<String>,
+/// A training stage of a side-by-side group: its number (of `of`) and title, its run, the `m2dm` arguments it
+/// always takes (its inputs), and those of a fresh run only (a resumed one gets `--resume` instead).
+pub(crate) struct TrainStage {
+    pub(crate) number: usize,
+    pub(crate) of: usize,
+    pub(crate) title: String,
+    pub(crate) command: &'static [&'static str],
+    pub(crate) run: PathBuf,
+    pub(crate) steps: u64,
+    pub(crate) args: Vec<String>,
+    pub(crate) fresh_args: Vec<String>,
+    /// A file the stage writes after its run finishes (the dynamic priorities): a finished run without it loading
+    /// is resumed, which writes it.
+    pub(crate) output: Option<PathBuf>,
 }
 
 impl TrainStage {
-    /// The `m2dm` arguments of the stage's child process: its command, `--out`, its inputs, and `--resume` or
-    /// the arguments of a fresh run.
-    fn args(&self, state: StageState) -> Vec<String> {
+    /// The `m2dm` arguments of the stage's child process: its command, `--out RUN` (`--run RUN` for a stage with
+    /// an output file), its inputs, and `--resume` or the arguments of a fresh run.
+    pub(crate) fn args(&self, state: StageState) -> Vec<String> {
         let mut args = strings(self.command);
-        args.extend(["--out".to_owned(), self.run.display().to_string()]);
+        // `priority dynamic` names its run with --run (its --out is the priority file, the stage's output).
+        let flag = if self.output.is_some() { "--run" } else { "--out" };
+        args.extend([flag.to_owned(), self.run.display().to_string()]);
         args.extend(self.args.iter().cloned());
         if state.resumes() {
             args.push("--resume".to_owned());
@@ -116,24 +128,27 @@ impl TrainStage {
     }
 }
 
-fn strings(args: &[&str]) -> Vec<String> {
+pub(crate) fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|s| (*s).to_owned()).collect()
 }
 
 /// Prints each stage's header, runs the stages not done yet side by side, and returns each one's seconds (0 for
 /// those done already).
-fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
+pub(crate) fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
     let mut jobs = Vec::new();
     let mut todo = Vec::new();
     for (i, st) in stages.iter().enumerate() {
-        let state = stage_state(&st.run);
+        let mut state = stage_state(&st.run);
+        if state == StageState::Done && st.output.as_deref().is_some_and(|p| priority_state(p) != StageState::Done) {
+            state = StageState::Resume;
+        }
         if state == StageState::Damaged {
             eprintln!(
                 "warning: {} is not the model its run wrote; resuming the run to write it again",
                 st.run.join("model.mpk").display()
             );
         }
-        header(st.number, &st.title, state);
+        header(st.number, st.of, &st.title, state);
         if state == StageState::Done {
             continue;
         }
@@ -141,7 +156,7 @@ fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
         let name = st.run.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
         let log = st.run.with_file_name(format!("{name}.log"));
         jobs.push(Job {
-            label: format!("[{}/{STAGES}] {name}", st.number),
+            label: format!("[{}/{}] {name}", st.number, st.of),
             args,
             run: st.run.clone(),
             steps: st.steps,
@@ -156,7 +171,7 @@ fn stage_group(stages: &[TrainStage]) -> anyhow::Result<Vec<f64>> {
     let numbers: Vec<String> = todo.iter().map(|&i| stages[i].number.to_string()).collect();
     let spent = run_side_by_side(&jobs).with_context(|| format!("demo stage(s) {}", numbers.join(" and ")))?;
     for (&i, s) in todo.iter().zip(spent) {
-        eprintln!("[{}/{STAGES}] {}: {s:.0} s", stages[i].number, stages[i].title);
+        eprintln!("[{}/{}] {}: {s:.0} s", stages[i].number, stages[i].of, stages[i].title);
         seconds[i] = s;
     }
     Ok(seconds)
@@ -167,6 +182,8 @@ fn first_trainings(plan: &Plan, data: &Path, vq: &Path, evaluator: &Path) -> Vec
     let (d, seed) = (data.display().to_string(), plan.seed.to_string());
     vec![
         TrainStage {
+            of: STAGES,
+            output: None,
             number: 2,
             title: format!("VQ-VAE, tiny, {} steps", plan.vq_steps),
             command: &["train", "vq"],
@@ -176,6 +193,8 @@ fn first_trainings(plan: &Plan, data: &Path, vq: &Path, evaluator: &Path) -> Vec
             fresh_args: strings(&["--preset", "tiny", "--steps", &plan.vq_steps.to_string(), "--seed", &seed]),
         },
         TrainStage {
+            of: STAGES,
+            output: None,
             number: 6,
             title: format!("evaluator, small, {} steps", plan.evaluator_steps),
             command: &["train", "evaluator"],
@@ -207,6 +226,8 @@ fn denoiser_trainings(
     };
     vec![
         TrainStage {
+            of: STAGES,
+            output: None,
             number: 4,
             title: format!("denoiser, linear schedule, {steps} steps"),
             command: &["train", "diffusion"],
@@ -216,6 +237,8 @@ fn denoiser_trainings(
             fresh_args: diffusion_args(None),
         },
         TrainStage {
+            of: STAGES,
+            output: None,
             number: 5,
             title: format!("denoiser, static-priority schedule, {steps} steps"),
             command: &["train", "diffusion"],
@@ -227,8 +250,52 @@ fn denoiser_trainings(
     ]
 }
 
+/// The first stage: the synthetic dataset of `clips` clips from `seed` in `data` (stage `n` of `of`), written
+/// again when the kept one fails `data check`.
+pub(crate) fn data_stage(n: (usize, usize), data: &Path, clips: usize, seed: u64) -> anyhow::Result<f64> {
+    let mut state = data_state(data);
+    if state == StageState::Damaged {
+        eprintln!("warning: the kept dataset {} has problems (`m2dm data check`); writing it again", data.display());
+        state = StageState::Fresh;
+    }
+    stage(n, &format!("synthetic dataset, {clips} clips"), state, || {
+        if data.exists() {
+            std::fs::remove_dir_all(data).with_context(|| format!("cannot remove the partial {}", data.display()))?;
+        }
+        let config = SynthConfig { clips, seed, ..SynthConfig::default() };
+        let report = write_dataset(data, &config)?;
+        eprintln!("{report}");
+        Ok(())
+    })
+}
+
+/// Static priorities of the VQ-VAE run `vq` in `priority` (stage `n` of `of`), computed again when the kept file
+/// does not load.
+pub(crate) fn static_priority_stage(n: (usize, usize), vq: &Path, data: &Path, priority: &Path) -> anyhow::Result<f64> {
+    let mut state = priority_state(priority);
+    if state == StageState::Damaged {
+        eprintln!("warning: the kept {} does not load; computing it again", priority.display());
+        state = StageState::Fresh;
+    }
+    stage(n, "static priorities (tokenising every split)", state, || {
+        let args = StaticArgs {
+            vq: vq.to_path_buf(),
+            data: data.to_path_buf(),
+            measure: StaticMeasure::SelfInformation,
+            normalise: NormaliseArg::Code,
+            out: priority.to_path_buf(),
+            // Only a missing or damaged file is written here.
+            force: true,
+        };
+        static_priority_file(&args).map(drop)
+    })
+}
+
 /// Run `m2dm demo`.
 pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
+    if args.ablation {
+        return crate::cli::ablation::run(&args);
+    }
     let started = Instant::now();
     let plan = match &args.plan {
         Some(path) => Plan::load(path)?,
@@ -236,7 +303,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         None => Plan::full(args.seed),
     };
     plan.validate()?;
-    let out = &args.out;
+    let out = &args.out.clone().unwrap_or_else(|| PathBuf::from("demo"));
     prepare(out, &plan)?;
     eprintln!("m2dm demo ({} plan, seed {}, {} backend) -> {}", plan.name, plan.seed, backend::NAME, out.display());
     let data = out.join("data");
@@ -244,43 +311,13 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     let priority = out.join("priority.json");
     let (linear, static_run) = (out.join("linear"), out.join("static"));
     let evaluator = out.join("evaluator");
-    let mut t = Timings::default();
-
     // A kept stage is checked, not trusted: the dataset must pass `data check`, the priorities must load.
-    let mut state = data_state(&data);
-    if state == StageState::Damaged {
-        eprintln!("warning: the kept dataset {} has problems (`m2dm data check`); writing it again", data.display());
-        state = StageState::Fresh;
-    }
-    t.data = stage(1, &format!("synthetic dataset, {} clips", plan.clips), state, || {
-        if data.exists() {
-            std::fs::remove_dir_all(&data).with_context(|| format!("cannot remove the partial {}", data.display()))?;
-        }
-        let config = SynthConfig { clips: plan.clips, seed: plan.seed, ..SynthConfig::default() };
-        let report = write_dataset(&data, &config)?;
-        eprintln!("{report}");
-        Ok(())
-    })?;
+    let mut t = Timings { data: data_stage((1, STAGES), &data, plan.clips, plan.seed)?, ..Timings::default() };
 
     let spent = stage_group(&first_trainings(&plan, &data, &vq, &evaluator))?;
     (t.vq, t.evaluator) = (spent[0], spent[1]);
 
-    let mut state = priority_state(&priority);
-    if state == StageState::Damaged {
-        eprintln!("warning: the kept {} does not load; computing it again", priority.display());
-        state = StageState::Fresh;
-    }
-    t.priority = stage(3, "static priorities (tokenising every split)", state, || {
-        let args = StaticArgs {
-            vq: vq.clone(),
-            data: data.clone(),
-            measure: StaticMeasure::SelfInformation,
-            out: priority.clone(),
-            // Only a missing or damaged file is written here.
-            force: true,
-        };
-        static_priority_file(&args).map(drop)
-    })?;
+    t.priority = static_priority_stage((3, STAGES), &vq, &data, &priority)?;
 
     let spent = stage_group(&denoiser_trainings(&plan, &data, &vq, &priority, &linear, &static_run))?;
     (t.linear, t.r#static) = (spent[0], spent[1]);

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::bail;
-use clap::Args;
-use m2dm_pipeline::protocol::{EvalOptions, evaluate, read_paraphrases};
+use clap::{Args, ValueEnum};
+use m2dm_pipeline::protocol::{EvalOptions, Lengths, evaluate, read_paraphrases};
 
 use crate::backend::{self, Backend};
 use crate::cli::sampling::SamplingArgs;
@@ -65,9 +65,26 @@ pub struct EvalArgs {
     /// each drawn caption and scored against the caption itself. Every drawn caption needs one.
     #[arg(long, value_name = "FILE")]
     pub paraphrases: Option<PathBuf>,
+    /// Lengths of the generated rows and MModality: `free` (the model ends each motion with [PAD], M2DM's setting
+    /// in the paper) or `gt` (the test motion's length, as MDM and MotionDiffuse are evaluated). Composed rows use
+    /// the test motions' lengths either way.
+    #[arg(long, value_enum, default_value = "free")]
+    pub lengths: LengthsArg,
+    /// Turn off Guo et al.'s random crop (each drawn test motion one 4-frame unit shorter with probability 1/3).
+    #[arg(long)]
+    pub no_random_crop: bool,
     /// Seed of the crops, captions, sampling and metric draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+/// `--lengths`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LengthsArg {
+    /// The model's own length.
+    Free,
+    /// The test motion's length.
+    Gt,
 }
 
 /// Row names for the runs of `m2dm eval`: the given ones, else `generated` for one run and directory names for
@@ -107,6 +124,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         random_tokens: args.random_tokens,
         composed: args.composed,
         paraphrases: args.paraphrases.as_deref().map(read_paraphrases).transpose()?,
+        lengths: match args.lengths {
+            LengthsArg::Free => Lengths::Free,
+            LengthsArg::Gt => Lengths::GroundTruth,
+        },
+        random_crop: !args.no_random_crop,
         seed: args.seed,
     };
     let report =

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod ablation;
 pub mod bench;
 pub mod compose;
 pub mod data;

@@ -18,7 +18,7 @@ use m2dm_diffusion::DEFAULT_WARP_LAMBDA;
 use m2dm_pipeline::assess::{self, Episodes, PlottedCode};
 use m2dm_pipeline::training::RunInputs;
 use m2dm_priority::dynamic::{self, DynamicConfig};
-use m2dm_priority::{Measure, Priorities, ScoreSummary};
+use m2dm_priority::{Measure, Normalisation, Priorities, ScoreSummary};
 use serde::Serialize;
 
 use crate::backend::{self, TrainBackend};
@@ -56,6 +56,24 @@ impl From<StaticMeasure> for Measure {
     }
 }
 
+/// `--normalise`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NormaliseArg {
+    /// Over the code occurrences of the training set.
+    Code,
+    /// Within each sequence (eq. 11).
+    Sequence,
+}
+
+impl From<NormaliseArg> for Normalisation {
+    fn from(n: NormaliseArg) -> Normalisation {
+        match n {
+            NormaliseArg::Code => Normalisation::Code,
+            NormaliseArg::Sequence => Normalisation::Sequence,
+        }
+    }
+}
+
 /// Arguments of `m2dm priority static`.
 #[derive(Debug, Args)]
 pub struct StaticArgs {
@@ -68,6 +86,10 @@ pub struct StaticArgs {
     /// How a code's informativeness is measured from its frequency.
     #[arg(long, value_enum, default_value = "self-information")]
     pub measure: StaticMeasure,
+    /// How the scores are brought to mean 1: over the whole training set (`code`), or within each sequence as
+    /// the paper's eq. 11 (`N·H(x_i)/Σ_j H(x_j)`, `sequence`), then averaged over each code's occurrences.
+    #[arg(long, value_enum, default_value = "code")]
+    pub normalise: NormaliseArg,
     /// The output PRIORITY.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -150,12 +172,13 @@ pub(crate) fn static_priority_file(args: &StaticArgs) -> anyhow::Result<Written>
     refuse_existing(&args.out, args.force)?;
     let k = assess::codebook_size(&args.vq)?;
     let tokens = split_tokens(&args.vq, &args.data, Split::Train)?;
-    let assessed = assess::static_assessment(&tokens, k, args.measure.into(), &args.vq)?;
+    let assessed = assess::static_assessment(&tokens, k, args.measure.into(), args.normalise.into(), &args.vq)?;
     assessed.priorities.save(&args.out)?;
     let summary = assessed.priorities.summary(&assessed.frequencies);
     eprintln!(
-        "static priorities ({:?}) of {k} codes ({} seen in {} training tokens): {:.3}..{:.3} -> {}",
+        "static priorities ({:?}, {:?} normalisation) of {k} codes ({} seen in {} training tokens): {:.3}..{:.3} -> {}",
         summary.measure,
+        summary.normalisation,
         summary.codes_seen,
         assessed.frequencies.code_total(),
         summary.min,

@@ -129,14 +129,28 @@ impl DiffusionTrainConfig {
         }
     }
 
-    /// The paper's denoiser (12 layers, 8 heads, width 512) and optimiser (lr 2e-4 after 2000 iterations); train
-    /// with the `wgpu` feature on a GPU.
+    /// The paper's diffusion training (§4.1, "Implementation details"; train with the `wgpu` feature on a GPU).
+    /// Each value, and where it comes from:
+    ///
+    /// - the denoiser: 12 layers, 8 heads, width 512 (the paper's), MLP 2048 (4 × width, VQ-Diffusion's; not in
+    ///   the paper), no dropout ([`DenoiserConfig`]);
+    /// - `batch_size` 64, `lr` 2e-4 after `warmup_steps` 2000 linear warm-up iterations, `steps` 100,000: the
+    ///   paper's;
+    /// - the text: the paper conditions on CLIP's text features. A preset cannot name a directory of weights, so
+    ///   this one trains the built-in word encoder (width 512) unless `--text-encoder clip:DIR` is given, which is
+    ///   the paper's setting;
+    /// - not in the paper, with where they come from: `T` = 100 steps and the base schedule's ends
+    ///   (ᾱ_T = 9e-6, γ̄_T = 0.9, [`ScheduleConfig`]; VQ-Diffusion's shape, its γ̄_T lowered from 0.99999 so that
+    ///   replacement stays alive), the warp strength λ = 0.5 of the per-code schedules (DESIGN.md §5), the
+    ///   auxiliary `x0` loss weight 0.1, text dropout 0.1 for classifier-free guidance (whose scale is a
+    ///   sampling option, 1 by default), no weight decay (the paper gives weight decay for the VQ-VAE only).
     pub fn paper() -> Self {
         let text = WordEncoderConfig::new(0).with_dim(512);
         let denoiser = DenoiserConfig::humanml3d(0, text.dim);
         Self {
             model: TextToTokensConfig::new(text, denoiser),
-            steps: 200_000,
+            batch_size: 64,
+            steps: 100_000,
             lr: 2e-4,
             warmup_steps: 2000,
             val_every: 5000,
@@ -683,5 +697,14 @@ mod tests {
         assert_eq!(batch_indices(len, batch, 7, 4), batch_indices(len, batch, 7, 4));
         assert_ne!(batch_indices(len, batch, 7, 0), batch_indices(len, batch, 7, 3), "epochs reshuffle");
         assert_eq!(batch_indices(2, 5, 1, 0).len(), 2);
+    }
+
+    #[test]
+    fn the_paper_preset_has_the_papers_values() {
+        let c = DiffusionTrainConfig::paper();
+        let d = &c.model.denoiser;
+        assert_eq!((d.layers, d.heads, d.dim), (12, 8, 512), "§4.1's denoiser");
+        assert_eq!((c.batch_size, c.steps, c.warmup_steps), (64, 100_000, 2000), "§4.1's batch and iterations");
+        assert!((c.lr - 2e-4).abs() < 1e-15);
     }
 }

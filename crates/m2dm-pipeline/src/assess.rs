@@ -11,7 +11,9 @@ use m2dm_core::tokens::TokenFile;
 use m2dm_diffusion::{Coefficients, PerCodeSchedule, ScheduleConfig};
 use m2dm_motion_io::plot::{Curve, curves_png, histogram_png};
 use m2dm_priority::dynamic::{self, DynamicConfig, DynamicSummary, VqErrorModel, agent_orders, chunk_sequences};
-use m2dm_priority::{CodeFrequencies, Measure, Priorities, static_priorities};
+use m2dm_priority::{
+    CodeFrequencies, Measure, Normalisation, Priorities, static_priorities, static_priorities_by_sequence,
+};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
@@ -51,7 +53,8 @@ pub struct Assessed {
     pub frequencies: CodeFrequencies,
 }
 
-/// Static priorities by `measure` from the training `tokens` of the VQ-VAE run `vq_run` (`K` codes).
+/// Static priorities by `measure` from the training `tokens` of the VQ-VAE run `vq_run` (`K` codes), normalised
+/// over the whole set or within each sequence (eq. 11).
 ///
 /// # Errors
 /// A token file of another codebook or without sequences, and the priority crate's errors.
@@ -59,11 +62,16 @@ pub fn static_assessment(
     tokens: &TokenFile,
     codebook_size: usize,
     measure: Measure,
+    normalisation: Normalisation,
     vq_run: &Path,
 ) -> Result<Assessed> {
     let train = token_sequences(tokens, codebook_size)?;
     let frequencies = CodeFrequencies::from_sequences(&train, codebook_size)?;
-    let priorities = static_priorities(&frequencies, measure)?.with_vq_run(vq_run.display().to_string());
+    let priorities = match normalisation {
+        Normalisation::Code => static_priorities(&frequencies, measure)?,
+        Normalisation::Sequence => static_priorities_by_sequence(&train, &frequencies, measure)?,
+    };
+    let priorities = priorities.with_vq_run(vq_run.display().to_string());
     Ok(Assessed { priorities, frequencies })
 }
 

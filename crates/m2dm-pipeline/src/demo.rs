@@ -147,6 +147,8 @@ impl Plan {
             random_tokens: true,
             composed: false,
             paraphrases: None,
+            lengths: crate::protocol::Lengths::Free,
+            random_crop: true,
             seed: self.seed,
         }
     }
@@ -157,15 +159,34 @@ impl Plan {
 /// # Errors
 /// [`Error::DemoDir`] for a directory holding something else or another plan; a file that cannot be written.
 pub fn prepare(out: &Path, plan: &Plan) -> Result<()> {
-    let record = out.join("demo.json");
+    record_plan(out, "demo.json", plan, "demo", |earlier: &Plan| {
+        format!("the {} plan, seed {}", earlier.name, earlier.seed)
+    })
+}
+
+/// Checks that `out` holds nothing or an earlier run of the same `plan` (recorded in `out/file`), and records it:
+/// the demo's and the ablation's directories. `what` names such a run ("demo"), `describe` an earlier plan.
+///
+/// # Errors
+/// [`Error::DemoDir`] for a directory holding something else or another plan; a file that cannot be written.
+pub(crate) fn record_plan<P: Serialize + serde::de::DeserializeOwned + PartialEq>(
+    out: &Path,
+    file: &str,
+    plan: &P,
+    what: &str,
+    describe: impl Fn(&P) -> String,
+) -> Result<()> {
+    let record = out.join(file);
     let refuse = |problem: String| Err(Error::DemoDir { dir: out.to_path_buf(), problem });
+    let article = if what.starts_with(['a', 'e', 'i', 'o', 'u']) { "an" } else { "a" };
     if record.is_file() {
-        let earlier = Plan::load(&record)?;
+        let text = std::fs::read_to_string(&record).map_err(loading("the plan", &record))?;
+        let earlier: P = serde_json::from_str(&text).map_err(loading("the plan", &record))?;
         if &earlier != plan {
             return refuse(format!(
-                "holds a demo with other settings (the {} plan, seed {}); use another --out, or the same settings \
-                 to continue it",
-                earlier.name, earlier.seed
+                "holds {article} {what} with other settings ({}); use another --out, or the same settings to \
+                 continue it",
+                describe(&earlier)
             ));
         }
         return Ok(());
@@ -173,7 +194,7 @@ pub fn prepare(out: &Path, plan: &Plan) -> Result<()> {
     if let Ok(mut entries) = std::fs::read_dir(out)
         && entries.next().is_some()
     {
-        return refuse("is not empty and holds no demo; choose a new --out".to_owned());
+        return refuse(format!("is not empty and holds no {what}; choose a new --out"));
     }
     std::fs::create_dir_all(out).map_err(|source| m2dm_core::Error::Write { path: out.to_path_buf(), source })?;
     let json = serde_json::to_string_pretty(plan).map_err(|e| Error::DemoPlan(e.to_string()))?;
@@ -411,10 +432,16 @@ impl<'a> DemoReport<'a> {
         ));
         s.push_str(&format!(
             "## Metrics\n\nThe synthetic test split through the evaluator trained in `evaluator/`: {} replications of \
-             {} items, mean ± 95% interval; generated rows sampled with {} of {} steps at the test motions' lengths. \
-             `reconstruction` is the VQ-VAE's encode-decode of the real motions, `random_tokens` decodes uniformly \
-             random codes.\n\n",
-            st.replications, st.items_per_replication, st.sampling_steps, st.diffusion_steps
+             {} items, mean ± 95% interval; generated rows sampled with {} of {} steps, {}. `reconstruction` is the \
+             VQ-VAE's encode-decode of the real motions, `random_tokens` decodes uniformly random codes.\n\n",
+            st.replications,
+            st.items_per_replication,
+            st.sampling_steps,
+            st.diffusion_steps,
+            match st.lengths {
+                crate::protocol::Lengths::Free => "each of the length the model chose ([PAD])",
+                crate::protocol::Lengths::GroundTruth => "at the test motions' lengths",
+            }
         ));
         s.push_str(&table(&self.report.rows));
         s.push_str(&format!("\nQuality bar {}.\n\n", bar.sentence()));

@@ -1,7 +1,7 @@
 //! The M2DM pipeline as a library, over the workspace's model crates, generic over a burn [`Backend`]: load a
 //! trained run and generate motion from text ([`Generator`]), the run bundle a diffusion run carries
 //! ([`bundle`]), editing and long motions by inpainting in token space ([`edit`]: regenerate a span, continue a
-//! motion, compose a timeline of prompts), the data the stages read ([`data`]), the demo's plan and report ([`demo`]), the folder a generation writes ([`folder`]), setting up a training run ([`training`]), the priority assessment of a
+//! motion, compose a timeline of prompts), the data the stages read ([`data`]), the demo's plan and report ([`demo`]) and the ablation's ([`ablation`]), the folder a generation writes ([`folder`]), setting up a training run ([`training`]), the priority assessment of a
 //! VQ-VAE's codes ([`assess`]), and the evaluation protocol of the paper's §4.1 ([`protocol`]). Nothing here prints or picks a backend; the `m2dm` command line is built on it.
 //!
 //! ```no_run
@@ -21,6 +21,7 @@
 //!
 //! [`Backend`]: burn::tensor::backend::Backend
 
+pub mod ablation;
 pub mod assess;
 pub mod bundle;
 pub mod data;

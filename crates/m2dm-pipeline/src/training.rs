@@ -39,8 +39,19 @@ macro_rules! train_config {
     )*};
 }
 
+impl TrainConfig for VqTrainConfig {
+    const WHAT: &'static str = "VQ training config";
+    /// A step count replaces a length in epochs (the paper preset's).
+    fn set_steps(&mut self, steps: u64) {
+        self.steps = steps;
+        self.epochs = None;
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+}
+
 train_config! {
-    VqTrainConfig => "VQ training config",
     DiffusionTrainConfig => "diffusion training config",
     m2dm_eval::evaluator::train::EvaluatorTrainConfig => "evaluator training config",
     m2dm_priority::dynamic::DynamicConfig => "dynamic priority config",
@@ -163,4 +174,21 @@ pub fn diffusion_conditioning<B: Backend>(
     };
     let dim = m2dm_text::TextEncoder::<B>::dim(&frozen);
     Ok((base.for_frozen_text(train_data, choice, dim), TextConditioning::Frozen(frozen)))
+}
+
+#[cfg(test)]
+mod tests {
+    use m2dm_core::DatasetKind;
+
+    use super::*;
+
+    /// `--steps` on the paper preset, which counts epochs, gives a run of exactly that many steps.
+    #[test]
+    fn a_step_count_replaces_the_paper_presets_epochs() {
+        let config = config_of(None, || VqTrainConfig::paper(DatasetKind::HumanMl3d), Some(7), Some(3)).unwrap();
+        assert_eq!((config.epochs, config.steps, config.seed), (None, 7, 3));
+        assert_eq!(config.resolved_steps(22).0, 7);
+        let kept = config_of(None, || VqTrainConfig::paper(DatasetKind::HumanMl3d), None, None).unwrap();
+        assert_eq!(kept.resolved_steps(22), (2200, 110));
+    }
 }

@@ -21,4 +21,6 @@ pub mod static_priority;
 
 pub use error::Error;
 pub use priorities::{Priorities, ScoreSummary, validate_scores};
-pub use static_priority::{CodeFrequencies, Measure, Method, static_priorities};
+pub use static_priority::{
+    CodeFrequencies, Measure, Method, Normalisation, static_priorities, static_priorities_by_sequence,
+};

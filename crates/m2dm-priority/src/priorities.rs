@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{CodeFrequencies, Error, Measure, Method};
+use crate::{CodeFrequencies, Error, Measure, Method, Normalisation};
 
 /// Priority scores `F_k` of the `K` codes of a codebook, then of `[PAD]`.
 ///
@@ -16,13 +16,14 @@ use crate::{CodeFrequencies, Error, Measure, Method};
 /// # `PRIORITY.json`
 ///
 /// ```json
-/// {"scores": [0.91, 1.73, ..., 1.0], "method": "static", "measure": "self_information", "codebook_size": 256,
-///  "vq_run": "runs/vq", "counts": [120, 3, ...]}
+/// {"scores": [0.91, 1.73, ..., 1.0], "method": "static", "measure": "self_information", "normalisation": "code",
+///  "codebook_size": 256, "vq_run": "runs/vq", "counts": [120, 3, ...]}
 /// ```
 ///
 /// `method` is `static` or `dynamic`; `measure` is `self_information`, `entropy_term` (static) or
-/// `mean_masking_step` (dynamic); `vq_run` is the VQ-VAE run whose tokens were assessed and `counts` the
-/// occurrences of each code in them (both absent when unknown).
+/// `mean_masking_step` (dynamic); `normalisation` is `code` or `sequence` (eq. 11, static only); `vq_run` is the
+/// VQ-VAE run whose tokens were assessed and `counts` the occurrences of each code in them (both absent when
+/// unknown).
 /// `m2dm train diffusion --priority` refuses a file whose `codebook_size` is not the VQ-VAE's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Priorities {
@@ -32,6 +33,10 @@ pub struct Priorities {
     pub method: Method,
     /// What the scores measure.
     pub measure: Measure,
+    /// How the static scores were brought to mean 1 (`code` for dynamic tables; files written before the
+    /// choice existed read as `code`).
+    #[serde(default)]
+    pub normalisation: Normalisation,
     /// Number of codes `K`.
     pub codebook_size: usize,
     /// The VQ-VAE run whose tokens were assessed.
@@ -83,6 +88,7 @@ impl Priorities {
         ScoreSummary {
             method: self.method,
             measure: self.measure,
+            normalisation: self.normalisation,
             codebook_size: self.codebook_size,
             codes_seen: seen.len(),
             min: seen.iter().copied().fold(f32::INFINITY, f32::min),
@@ -189,6 +195,8 @@ pub struct ScoreSummary {
     pub method: Method,
     /// What the scores measure.
     pub measure: Measure,
+    /// How the scores were brought to mean 1.
+    pub normalisation: Normalisation,
     /// Number of codes `K`.
     pub codebook_size: usize,
     /// Codes that occur at least once.
@@ -232,6 +240,7 @@ mod tests {
             scores: vec![0.5, 1.5, 1.0],
             method: Method::Static,
             measure: Measure::SelfInformation,
+            normalisation: Normalisation::Code,
             codebook_size: 2,
             vq_run: None,
             counts: None,
@@ -250,6 +259,7 @@ mod tests {
             scores: vec![0.5, 1.25, 9.0, 1.0, 1.0],
             method: Method::Static,
             measure: Measure::SelfInformation,
+            normalisation: Normalisation::Code,
             codebook_size: 4,
             vq_run: None,
             counts: None,
@@ -266,6 +276,7 @@ mod tests {
             scores,
             method: Method::Static,
             measure: Measure::EntropyTerm,
+            normalisation: Normalisation::Code,
             codebook_size,
             vq_run: None,
             counts: None,
@@ -287,6 +298,7 @@ mod tests {
             scores: vec![0.5, 1.5, 1.0],
             method: Method::Dynamic,
             measure: Measure::MeanMaskingStep,
+            normalisation: Normalisation::Code,
             codebook_size: 2,
             vq_run: None,
             counts: None,
@@ -308,6 +320,7 @@ mod tests {
             scores: vec![0.5, 1.5, 1.0],
             method: Method::Static,
             measure: Measure::SelfInformation,
+            normalisation: Normalisation::Code,
             codebook_size: 2,
             vq_run: Some("runs/vq".into()),
             counts: Some(vec![3, 1]),

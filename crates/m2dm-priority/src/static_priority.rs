@@ -5,6 +5,16 @@
 //! `−p(k) ln p(k)` is the selectable alternative. Raw scores are then normalised to mean 1 over the token
 //! occurrences, so the base of the logarithm does not matter.
 //!
+//! # Normalisation
+//!
+//! [`Normalisation::Code`] (the default, DESIGN.md §5) divides each code's raw score by the occurrence-weighted
+//! mean over the whole training set. [`Normalisation::Sequence`] is eq. 11's per-sequence form,
+//! `F(xᵢ) = N·H(xᵢ) / Σⱼ H(xⱼ)` over the `N` code tokens of one sequence, made a per-code table (which the
+//! per-code schedule and its exact posterior need) by averaging it over each code's occurrences
+//! ([`static_priorities_by_sequence`]). A code then scores high where it stands out within its own sequences,
+//! not only in the training set as a whole. Since each sequence's tokens average 1, the occurrence-weighted mean
+//! of the table is 1 too.
+//!
 //! # `[PAD]` and unseen codes
 //!
 //! - `[PAD]` carries no motion content, and its frequency measures clip lengths, not salience. It is left out of
@@ -169,9 +179,87 @@ pub fn static_priorities(frequencies: &CodeFrequencies, measure: Measure) -> Res
         scores,
         method: Method::Static,
         measure,
+        normalisation: Normalisation::Code,
         codebook_size,
         vq_run: None,
         counts: Some(frequencies.counts().to_vec()),
+    })
+}
+
+/// How raw scores are brought to mean 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalisation {
+    /// Over the code occurrences of the whole training set (the default).
+    #[default]
+    Code,
+    /// Within each sequence, as eq. 11 (`N·H(xᵢ)/Σⱼ H(xⱼ)`), then averaged over each code's occurrences.
+    Sequence,
+}
+
+/// Static priorities under `measure` with eq. 11's per-sequence normalisation: each code token `xᵢ` of a
+/// sequence of `N` code tokens (`[PAD]` skipped) scores `N·raw(xᵢ)/Σⱼ raw(xⱼ)`, where `raw` is the measure of the
+/// code's training-set frequency in `frequencies` (a sequence whose raw scores sum to 0, one code throughout,
+/// scores 1); code `k`'s score is the mean over its occurrences. Unseen codes and `[PAD]` are scored as the
+/// [module docs](self) say (the largest score seen under self-information, 0 under the entropy term; `[PAD]` 1).
+///
+/// # Errors
+///
+/// [`Error::NotStatic`] for a measure that is not a function of the frequency, [`Error::IdOutOfRange`] for an id
+/// above `K` (the codebook of `frequencies`), [`Error::NoCodeTokens`] when no code token occurs.
+pub fn static_priorities_by_sequence<I, S>(
+    sequences: I,
+    frequencies: &CodeFrequencies,
+    measure: Measure,
+) -> Result<Priorities, Error>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<[usize]>,
+{
+    if measure.method() != Method::Static {
+        return Err(Error::NotStatic { measure });
+    }
+    let codebook_size = frequencies.codebook_size();
+    let raw: Vec<f64> = (0..codebook_size)
+        .map(|k| if frequencies.counts()[k] > 0 { measure.raw_score(frequencies.probability(k)) } else { None })
+        .map(|r| r.unwrap_or(0.0))
+        .collect();
+    let (mut sums, mut counts) = (vec![0.0f64; codebook_size], vec![0u64; codebook_size]);
+    let mut codes = Vec::new();
+    for (sequence, tokens) in sequences.into_iter().enumerate() {
+        codes.clear();
+        for (position, &id) in tokens.as_ref().iter().enumerate() {
+            match id {
+                id if id < codebook_size => codes.push(id),
+                id if id == codebook_size => {}
+                id => return Err(Error::IdOutOfRange { sequence, position, id, codebook_size }),
+            }
+        }
+        let total: f64 = codes.iter().map(|&k| raw[k]).sum();
+        for &k in &codes {
+            sums[k] += if total > 0.0 { codes.len() as f64 * raw[k] / total } else { 1.0 };
+            counts[k] += 1;
+        }
+    }
+    if counts.iter().all(|&c| c == 0) {
+        return Err(Error::NoCodeTokens { pad_tokens: 0 });
+    }
+    let seen: Vec<Option<f64>> =
+        sums.iter().zip(&counts).map(|(&s, &c)| if c > 0 { Some(s / c as f64) } else { None }).collect();
+    let unseen = match measure {
+        Measure::SelfInformation => seen.iter().flatten().copied().fold(0.0, f64::max),
+        _ => 0.0,
+    };
+    let mut scores: Vec<f32> = seen.iter().map(|s| s.unwrap_or(unseen) as f32).collect();
+    scores.push(PAD_SCORE);
+    Ok(Priorities {
+        scores,
+        method: Method::Static,
+        measure,
+        normalisation: Normalisation::Sequence,
+        codebook_size,
+        vq_run: None,
+        counts: Some(counts),
     })
 }
 
@@ -280,6 +368,56 @@ mod tests {
         for measure in [Measure::SelfInformation, Measure::EntropyTerm] {
             assert_eq!(static_priorities(&frequencies, measure).expect("static").scores, vec![1.0; 4], "{measure:?}");
         }
+    }
+
+    /// Eq. 11 by hand on [`sequences`] under self-information, raw = (0.5108, 1.2040, 2.3026) for codes 0, 1, 2:
+    /// - [0 0 1 0]: Σ = 3·0.5108 + 1.2040 = 2.7365, N = 4: code 0 → 0.74667, code 1 → 1.75999;
+    /// - [2 1 0]: Σ = 4.0174, N = 3: code 2 → 1.71945, code 1 → 0.89909, code 0 → 0.38146;
+    /// - [0 1 0]: Σ = 2.2257, N = 3: code 0 → 0.68851, code 1 → 1.62298.
+    ///
+    /// Code 0: (3·0.74667 + 0.38146 + 2·0.68851)/6 = 0.66637; code 1: (1.75999 + 0.89909 + 1.62298)/3 = 1.42735;
+    /// code 2: 1.71945; code 3 (unseen) the largest, 1.71945.
+    #[test]
+    fn per_sequence_normalisation_matches_eq_11_by_hand() {
+        let priorities =
+            static_priorities_by_sequence(sequences(), &frequencies(), Measure::SelfInformation).expect("static");
+        assert_eq!(priorities.normalisation, Normalisation::Sequence);
+        let (l0, l1, l2) = (0.6f64.ln(), 0.3f64.ln(), 0.1f64.ln());
+        let s1 = -(3.0 * l0 + l1);
+        let s2 = -(l2 + l1 + l0);
+        let s3 = -(2.0 * l0 + l1);
+        let f0 = (3.0 * 4.0 * -l0 / s1 + 3.0 * -l0 / s2 + 2.0 * 3.0 * -l0 / s3) / 6.0;
+        let f1 = (4.0 * -l1 / s1 + 3.0 * -l1 / s2 + 3.0 * -l1 / s3) / 3.0;
+        let f2 = 3.0 * -l2 / s2;
+        assert!((f0 - 0.666_37).abs() < 1e-4 && (f1 - 1.427_35).abs() < 1e-4 && (f2 - 1.719_45).abs() < 1e-4);
+        assert_scores(&priorities.scores, &[f0, f1, f2, f2, 1.0]);
+        // Each sequence's tokens average 1, so the table does over the occurrences.
+        assert!((weighted_mean(&priorities, frequencies().counts(), 0) - 1.0).abs() < 1e-6);
+        // It differs from the whole-set normalisation (code 1 is rarer within its sequences than overall).
+        let by_code = static_priorities(&frequencies(), Measure::SelfInformation).expect("static");
+        assert!((by_code.scores[1] - priorities.scores[1]).abs() > 0.05);
+    }
+
+    #[test]
+    fn per_sequence_normalisation_of_one_code_or_a_uniform_set_is_the_base_schedule() {
+        let one = [[1usize, 1, 1, 3]];
+        let frequencies = CodeFrequencies::from_sequences(one, 3).expect("valid");
+        for measure in [Measure::SelfInformation, Measure::EntropyTerm] {
+            let p = static_priorities_by_sequence(one, &frequencies, measure).expect("static");
+            assert_eq!(p.scores[1], 1.0, "{measure:?}");
+        }
+        let uniform = [vec![0usize, 1, 2], vec![2, 1, 0]];
+        let frequencies = CodeFrequencies::from_sequences(uniform.iter(), 3).expect("valid");
+        let p = static_priorities_by_sequence(uniform.iter(), &frequencies, Measure::EntropyTerm).expect("static");
+        assert_scores(&p.scores, &[1.0, 1.0, 1.0, 1.0]);
+        assert!(matches!(
+            static_priorities_by_sequence([[0usize, 7]], &frequencies, Measure::SelfInformation),
+            Err(Error::IdOutOfRange { sequence: 0, position: 1, id: 7, codebook_size: 3 })
+        ));
+        assert!(matches!(
+            static_priorities_by_sequence(uniform.iter(), &frequencies, Measure::MeanMaskingStep),
+            Err(Error::NotStatic { .. })
+        ));
     }
 
     #[test]

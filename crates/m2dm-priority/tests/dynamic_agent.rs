@@ -92,20 +92,22 @@ fn micro_config(steps: u64) -> DynamicConfig {
 /// An agent trained for `steps` steps in `dir` against the planted costs, with its training and held-out sequences.
 fn train_planted(steps: u64, dir: &std::path::Path) -> (DynamicSummary, Vec<Vec<usize>>, Vec<Vec<usize>>) {
     let config = micro_config(steps);
-    let run = RunDir::create(dir, &serde_json::to_string(&config).unwrap()).unwrap();
     let (train_data, held_out) = (sequences(200, 1), sequences(32, 2));
-    let summary = train::<TestAutodiffBackend, _>(
-        &config,
-        &run,
-        &Planted,
-        &train_data,
-        &held_out,
-        &Default::default(),
-        &mut Silent,
-        None,
-    )
-    .unwrap();
+    let summary = train_in(dir, &config, &Planted, &train_data, &held_out);
     (summary, train_data, held_out)
+}
+
+/// An agent trained by `config` in a new run `dir` against `model`, to the end.
+fn train_in<E: ErrorModel>(
+    dir: &std::path::Path,
+    config: &DynamicConfig,
+    model: &E,
+    train_data: &[Vec<usize>],
+    held_out: &[Vec<usize>],
+) -> DynamicSummary {
+    let run = RunDir::create(dir, &serde_json::to_string(config).unwrap()).unwrap();
+    train::<TestAutodiffBackend, _>(config, &run, model, train_data, held_out, &Default::default(), &mut Silent, None)
+        .unwrap()
 }
 
 /// The short version of the test below: 15 REINFORCE steps already beat masking at random (by 19% when written).
@@ -274,4 +276,71 @@ fn the_vq_error_model_scores_masks_against_the_unmasked_decoding() {
     assert!((replay[0][4] - errors[0][2]).abs() < 1e-6 * errors[0][2], "all masked");
     assert!(model.errors(&[MaskGroup { tokens: &a, masks: vec![vec![true; 4]] }]).is_err());
     assert!(VqErrorModel::new(vq, Some(&[1, 2]), &device).is_err());
+}
+
+/// Codes the VQ-decoder sequences draw from: a handful, so that a micro policy can learn each one's cost.
+const VQ_CODES: [usize; 8] = [3, 17, 40, 41, 90, 128, 200, 255];
+
+/// The agent against a real VQ decoder's error (a tiny VQ-VAE decoder at its initial weights), where masking costs
+/// do not add up as in [`Planted`]: the decoder's attention and nonlinearities mix positions, so greedy is not
+/// optimal and the order has to be learnt from the error itself. Sequences of 5 to 8 tokens from [`VQ_CODES`]. The
+/// lookup is Euclidean (no l2) and the first two codes are set ten times longer than the rest, so that masking
+/// them (the decoder then reads the neutral latent, the usage-weighted mean) changes the decoding most: a
+/// structure to find, through the decoder.
+fn train_against_the_vq_decoder(steps: u64) -> m2dm_priority::dynamic::Evaluation {
+    let device = Default::default();
+    // The decoder's weights come from the backend's global RNG: seeded, so that the test is the same every run.
+    <TestBackend as burn::tensor::backend::Backend>::seed(&device, 21);
+    let config = m2dm_vq::VqVaeConfig::tiny(24).with_l2_normalize(false);
+    let record = config.init::<TestBackend>(&device).unwrap().into_record();
+    let vq = config.init::<TestBackend>(&device).unwrap().load_record(record);
+    let (k, d) = (vq.codebook_size(), vq.code_dim());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+    let vectors: Vec<f32> = VQ_CODES
+        .iter()
+        .enumerate()
+        .flat_map(|(i, _)| {
+            let scale = if i < 2 { 2.0 } else { 0.2 };
+            (0..d).map(|_| scale * rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>()
+        })
+        .collect();
+    let vectors = Tensor::<TestBackend, 2>::from_data(TensorData::new(vectors, [VQ_CODES.len(), d]), &device);
+    let vq = vq.restart_codes(&VQ_CODES, vectors).unwrap();
+    let draw = |n: usize, seed: u64| -> Vec<Vec<usize>> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| (0..rng.random_range(5..=8)).map(|_| VQ_CODES[rng.random_range(0..VQ_CODES.len())]).collect())
+            .collect()
+    };
+    let (train_data, held_out) = (draw(200, 11), draw(32, 12));
+    let mut usage = vec![0u64; k];
+    for s in &train_data {
+        for &id in s {
+            usage[id] += 1;
+        }
+    }
+    let model = VqErrorModel::new(vq, Some(&usage), &device).unwrap();
+    let config = micro_config(steps).for_codebook(k);
+    let dir = tempfile::tempdir().unwrap();
+    let summary = train_in(dir.path(), &config, &model, &train_data, &held_out);
+    eprintln!("against the VQ decoder, {steps} steps: {:?}", summary.evaluation);
+    summary.evaluation
+}
+
+/// The short version: a few steps against the VQ decoder already beat random masking.
+#[test]
+fn a_few_steps_against_the_vq_decoder_beat_random_masking() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let e = train_against_the_vq_decoder(15);
+    assert!(e.agent.cumulative < 0.9 * e.random.cumulative, "{e:?}");
+}
+
+#[test]
+#[ignore = "heavy (60 REINFORCE steps against a VQ decoder): scripts/test.sh --heavy runs it"]
+fn the_agent_learns_an_order_against_the_vq_decoder_close_to_greedy() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let e = train_against_the_vq_decoder(60);
+    // DESIGN.md §6's bar: beat random, come close to greedy (within 10%).
+    assert!(e.agent_over_greedy < 1.1, "{e:?}");
+    assert!(e.agent.cumulative < 0.8 * e.random.cumulative, "{e:?}");
 }

@@ -91,16 +91,18 @@ pub struct VqVaeConfig {
     /// normalisation (as vector-quantize-pytorch uses it).
     #[config(default = 10.0)]
     pub orthogonal_weight: f64,
-    /// Reconstruction loss. Not in the paper; smooth L1, as T2M-GPT (see [`ReconstructionLoss::SmoothL1`]). All
-    /// feature dimensions weigh the same.
+    /// Reconstruction loss. The paper's is L2 ([`ReconstructionLoss::Mse`], which the paper presets use); the
+    /// default, smooth L1, is ours, as T2M-GPT's (see [`ReconstructionLoss::SmoothL1`]). All feature dimensions
+    /// weigh the same.
     #[config(default = "ReconstructionLoss::SmoothL1")]
     pub reconstruction_loss: ReconstructionLoss,
 }
 
 impl VqVaeConfig {
-    /// The paper's model for features of width `feature_dim`: every field at its default.
+    /// The paper's model for features of width `feature_dim`: every field at its default, except the
+    /// reconstruction loss, the paper's L2 ([`ReconstructionLoss::Mse`]) instead of our smooth L1.
     pub fn paper(feature_dim: usize) -> Self {
-        Self::new(feature_dim)
+        Self::new(feature_dim).with_reconstruction_loss(ReconstructionLoss::Mse)
     }
 
     /// The paper's model for HumanML3D (263-dim features).
@@ -206,6 +208,8 @@ mod tests {
         assert_eq!((config.width, config.encoder_layers, config.decoder_layers, config.heads), (512, 4, 4, 8));
         assert_eq!((config.codebook_size, config.down_rate), (8192, 4));
         assert!(config.l2_normalize && config.orthogonal_regularizer);
+        assert_eq!(config.reconstruction_loss, ReconstructionLoss::Mse, "the paper's L2");
+        assert_eq!(VqVaeConfig::tiny(263).reconstruction_loss, ReconstructionLoss::SmoothL1);
         assert_eq!(VqVaeConfig::kit().feature_dim, 251);
         for config in [VqVaeConfig::humanml3d(), VqVaeConfig::kit(), VqVaeConfig::tiny(263)] {
             config.validate().expect("presets are valid");

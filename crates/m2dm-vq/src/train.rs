@@ -51,12 +51,18 @@ pub struct VqTrainConfig {
     pub window: usize,
     /// Crops per batch.
     pub batch_size: usize,
-    /// Optimisation steps.
+    /// Optimisation steps (unless [`epochs`](Self::epochs) says otherwise).
     pub steps: u64,
     /// Learning rate after the warm-up (paper: 1e-4).
     pub lr: f64,
-    /// Linear warm-up steps (paper: 5 epochs).
+    /// Linear warm-up steps (unless [`epochs`](Self::epochs) says otherwise).
     pub warmup_steps: u64,
+    /// The run's length and warm-up in epochs of the training split, as the paper counts them (100 epochs, 5 of
+    /// warm-up): when given, `steps` and `warmup_steps` are these times the whole batches per epoch of the data
+    /// the run trains on, worked out when it starts (and again, identically, when it resumes: the data is
+    /// fingerprinted). `--steps` replaces it with a step count.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<Epochs>,
     /// Adam's L2 weight decay (paper: 1e-4).
     pub weight_decay: f64,
     /// Seed of the weights, the batches and dropout.
@@ -75,6 +81,16 @@ pub struct VqTrainConfig {
     /// Re-initialise codes unused over the last `every` steps with random latents of the current
     /// batch (beyond the paper, off by default; reported in the log when on).
     pub dead_code_restart: Option<DeadCodeRestart>,
+}
+
+/// A run's length in epochs ([`VqTrainConfig::epochs`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Epochs {
+    /// Epochs of training.
+    pub total: u64,
+    /// Epochs of linear learning-rate warm-up.
+    pub warmup: u64,
 }
 
 /// How the codebook is initialised before the first step.
@@ -117,6 +133,7 @@ impl VqTrainConfig {
             steps: 2000,
             lr: 1e-3,
             warmup_steps: 100,
+            epochs: None,
             weight_decay: 1e-4,
             seed: 0,
             log_every: 10,
@@ -128,18 +145,43 @@ impl VqTrainConfig {
         }
     }
 
-    /// The paper's model and optimiser for a dataset (train with the `wgpu` feature on a GPU).
+    /// The paper's VQ-VAE training for a dataset (§4.1, "Implementation details"; train with the `wgpu`
+    /// feature on a GPU). Each value, and where it comes from:
+    ///
+    /// - model: [`VqVaeConfig::for_layout`], the paper's 4 + 4 layers, 8 heads, width 512, rate 4, K = 8192
+    ///   (see there for the values the paper leaves out: code width, η, δ, feed-forward width, dropout, and the
+    ///   reconstruction loss, smooth L1 by default, `model.reconstruction_loss = "mse"` for the L2 the paper
+    ///   names);
+    /// - `window` 64: the paper's 64-frame crops;
+    /// - `batch_size` 1024: the paper's batch (over 8 GPUs, so 128 per device once training is distributed);
+    /// - Adam β = (0.9, 0.999), `lr` 1e-4, `weight_decay` 1e-4: the paper's;
+    /// - `epochs` 100 with 5 of linear warm-up: the paper's (on HumanML3D's 23,384 training motions that is 22
+    ///   whole batches per epoch, 2,200 steps);
+    /// - not in the paper: the data initialisation of the codebook ([`CodebookInit::Data`]), no dead-code
+    ///   restart, validation and checkpoints every 100 steps (a few epochs), the whole validation split.
     pub fn paper(kind: DatasetKind) -> Self {
         VqTrainConfig {
             model: VqVaeConfig::for_layout(&kind.layout()),
             dataset: kind,
-            steps: 300_000,
+            window: 64,
+            batch_size: 1024,
             lr: 1e-4,
-            warmup_steps: 5_000,
-            val_every: 5_000,
+            weight_decay: 1e-4,
+            epochs: Some(Epochs { total: 100, warmup: 5 }),
+            log_every: 10,
+            val_every: 100,
             val_batches: 0,
-            checkpoint_every: 5_000,
+            checkpoint_every: 100,
             ..Self::tiny()
+        }
+    }
+
+    /// Steps and warm-up steps of a run over data of `batches_per_epoch` whole batches: [`epochs`](Self::epochs)
+    /// times the batches when given, else `steps` and `warmup_steps`.
+    pub fn resolved_steps(&self, batches_per_epoch: usize) -> (u64, u64) {
+        match self.epochs {
+            Some(Epochs { total, warmup }) => (total * batches_per_epoch as u64, warmup * batches_per_epoch as u64),
+            None => (self.steps, self.warmup_steps),
         }
     }
 
@@ -409,11 +451,13 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
 }
 
 impl VqTrainConfig {
-    /// The loop's schedule: steps, warm-up, logging, validation and checkpoints.
-    pub fn loop_schedule(&self) -> Schedule {
+    /// The loop's schedule over data of `batches_per_epoch` whole batches: steps, warm-up
+    /// ([`resolved_steps`](Self::resolved_steps)), logging, validation and checkpoints.
+    pub fn loop_schedule(&self, batches_per_epoch: usize) -> Schedule {
+        let (steps, warmup) = self.resolved_steps(batches_per_epoch);
         Schedule {
-            steps: self.steps,
-            warmup: Warmup { lr: self.lr, steps: self.warmup_steps },
+            steps,
+            warmup: Warmup { lr: self.lr, steps: warmup },
             seed: self.seed,
             log_every: self.log_every,
             val_every: self.val_every,
@@ -468,7 +512,8 @@ pub fn train<B: AutodiffBackend>(
         restart: None,
     };
     let at = LoopRun { run, stop_after, started };
-    train_loop(&mut trainer, model, optim, &config.loop_schedule(), at, device, progress)
+    let schedule = config.loop_schedule(trainer.batcher.batches_per_epoch());
+    train_loop(&mut trainer, model, optim, &schedule, at, device, progress)
 }
 
 /// A trained VQ-VAE loaded from a run directory: its config, model and normalisation statistics.
@@ -664,4 +709,31 @@ pub fn reconstruct<B: Backend>(vq: &TrainedVq<B>, features: &Features, device: &
     let whole = Features::new(dim, features.data[..frames * dim].to_vec())?;
     let mut out = vq.reconstruct_motions(&[&whole], device)?;
     Ok(out.remove(0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_preset_counts_epochs_as_the_paper_does() {
+        let c = VqTrainConfig::paper(DatasetKind::HumanMl3d);
+        assert_eq!((c.window, c.batch_size), (64, 1024), "§4.1's crops and batch");
+        assert!((c.lr - 1e-4).abs() < 1e-15 && (c.weight_decay - 1e-4).abs() < 1e-15);
+        assert_eq!(c.epochs, Some(Epochs { total: 100, warmup: 5 }));
+        assert_eq!(c.model.reconstruction_loss, crate::ReconstructionLoss::Mse);
+        c.validate().unwrap();
+        // 100 epochs of 22 batches (HumanML3D's 23,384 training motions at 1024), 5 of them warm-up.
+        assert_eq!(c.resolved_steps(22), (2200, 110));
+        let schedule = c.loop_schedule(22);
+        assert_eq!((schedule.steps, schedule.warmup.steps), (2200, 110));
+        // Without epochs the step counts are the config's.
+        let tiny = VqTrainConfig::tiny();
+        assert_eq!(tiny.resolved_steps(22), (tiny.steps, tiny.warmup_steps));
+        // Serialised only when given, and read back.
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(json.contains(r#""epochs":{"total":100,"warmup":5}"#), "{json}");
+        assert_eq!(serde_json::from_str::<VqTrainConfig>(&json).unwrap(), c);
+        assert!(!serde_json::to_string(&tiny).unwrap().contains("epochs"));
+    }
 }

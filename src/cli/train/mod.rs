@@ -25,7 +25,8 @@ pub enum TrainCommand {
 pub enum Preset {
     /// A small model that trains on a CPU in minutes (tests, the demo).
     Tiny,
-    /// The paper's sizes (4 layers, width 512, 8192 codes); for a GPU (`--features wgpu`).
+    /// The paper's settings (§4.1: its model sizes, batches, learning rates and schedules, each cited in the
+    /// preset's documentation); for a GPU (`--features wgpu`).
     Paper,
 }
 

@@ -17,25 +17,66 @@ fn tmp(name: &str) -> std::path::PathBuf {
     crate::common::fresh_dir("diffusion", name)
 }
 
-/// The toy model trained for `steps` steps in `dir` (logging every `log_every`), loaded back.
-fn trained(steps: u64, log_every: u64, dir: &std::path::Path) -> m2dm_diffusion::train::TrainedDiffusion<B> {
+/// The toy model trained for `steps` steps in `dir` (logging every `log_every`), with the per-code schedule of
+/// `priorities` or the uniform one, loaded back.
+fn trained(
+    steps: u64,
+    log_every: u64,
+    priorities: Option<&[f32]>,
+    dir: &std::path::Path,
+) -> m2dm_diffusion::train::TrainedDiffusion<B> {
     let device = Default::default();
     let data = dataset();
     let (mut config, vocabulary) = config(steps).for_data(&data);
     config.log_every = log_every;
     let text = TextConditioning::Words(vocabulary);
     let run = RunDir::create(dir, &serde_json::to_string(&config).unwrap()).unwrap();
-    train::<AB>(&config, &run, &text, None, &data, Some(&data), &device, &mut Silent, None).unwrap();
+    train::<AB>(&config, &run, &text, priorities, &data, Some(&data), &device, &mut Silent, None).unwrap();
     load_run::<B>(dir, &device).unwrap()
+}
+
+/// Static priorities of the toy's codes, computed here from its sequences as `m2dm priority static` does
+/// (self-information normalised to mean 1 over the occurrences), then `[PAD]` at 1: scores from 0.6 to 1.7, so
+/// the schedules differ from code to code.
+fn toy_priorities() -> Vec<f32> {
+    let mut counts = [0f64; CODES];
+    for (_, tokens) in toy() {
+        for t in tokens {
+            counts[t as usize] += 1.0;
+        }
+    }
+    let total: f64 = counts.iter().sum();
+    let raw: Vec<f64> = counts.iter().map(|&c| if c > 0.0 { -(c / total).ln() } else { 0.0 }).collect();
+    let mean: f64 = raw.iter().zip(&counts).map(|(r, c)| r * c / total).sum();
+    let mut scores: Vec<f32> = raw.iter().map(|r| (r / mean) as f32).collect();
+    scores.push(1.0);
+    scores
 }
 
 #[test]
 #[ignore = "heavy (400 training steps, 1.5 min unoptimised): scripts/test.sh --heavy runs it"]
 fn a_tiny_model_learns_three_captions() {
+    learns_three_captions(None, "toy");
+}
+
+/// The same with a per-code schedule: the priority warp changes when each code is corrupted, and the exact
+/// posterior must follow it for sampling to reproduce the sequences.
+#[test]
+#[ignore = "heavy (400 training steps, 1.5 min unoptimised): scripts/test.sh --heavy runs it"]
+fn a_tiny_model_with_a_per_code_schedule_learns_three_captions() {
+    let scores = toy_priorities();
+    let (lo, hi) =
+        scores.iter().fold((f32::MAX, 0f32), |(lo, hi), &s| if s > 0.0 { (lo.min(s), hi.max(s)) } else { (lo, hi) });
+    assert!(hi - lo > 0.5, "the toy's priorities {lo}..{hi} would hardly warp the schedule");
+    learns_three_captions(Some(&scores), "toy-per-code");
+}
+
+fn learns_three_captions(priorities: Option<&[f32]>, name: &str) {
     let _serial = crate::common::serial();
     let device = Default::default();
-    let dir = tmp("toy");
-    let trained = trained(400, 50, &dir);
+    let dir = tmp(name);
+    let trained = trained(400, 50, priorities, &dir);
+    assert_eq!(trained.priorities.as_deref(), priorities, "the run keeps its priorities");
     let schedule = trained.log_schedule(&device);
 
     // Reproduction, with the full chain and with a fast 25-step one.
@@ -56,14 +97,15 @@ fn a_tiny_model_learns_three_captions() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The short version of the test above: in 30 steps the training loss falls. And what the sampler promises holds
-/// for any weights, so this briefly trained model shows it.
+/// The short version of the tests above: in 30 steps the training loss falls. And what the sampler promises holds
+/// for any weights and schedule, so this briefly trained model shows it.
 #[test]
 fn training_starts_to_learn_and_the_sampler_keeps_its_contracts() {
     let _serial = crate::common::serial();
     let device = Default::default();
     let dir = tmp("contracts");
-    let trained = trained(30, 1, &dir);
+    // The per-code schedule, so that the default tests train and sample with one (the heavy ones do both).
+    let trained = trained(30, 1, Some(&toy_priorities()), &dir);
     let log = std::fs::read_to_string(dir.join(m2dm_core::run::LOG_FILE)).unwrap();
     let losses: Vec<f64> = log
         .lines()

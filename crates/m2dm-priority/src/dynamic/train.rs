@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use super::env::{ErrorModel, MaskGroup, greedy_orders, normalised_cumulative_error, order_errors, random_order};
 use super::policy::{MaskingPolicy, MaskingPolicyConfig};
 use crate::static_priority::PAD_SCORE;
-use crate::{Error, Measure, Method, Priorities};
+use crate::{Error, Measure, Method, Normalisation, Priorities};
 
 /// The final policy of a run is [`MODEL_FILE`].
 pub use m2dm_core::run::MODEL_FILE;
@@ -655,6 +655,7 @@ pub fn masking_step_priorities(
         scores,
         method: Method::Dynamic,
         measure: Measure::MeanMaskingStep,
+        normalisation: Normalisation::Code,
         codebook_size,
         vq_run: None,
         counts: Some(counts),
