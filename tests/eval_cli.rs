@@ -141,13 +141,22 @@ fn train_an_evaluator_and_run_the_protocol() {
     assert_eq!(bucket_pairs, 32.0, "every pair is in one bucket");
     assert_eq!(report["settings"]["replications"], 2);
     assert_eq!(report["settings"]["sampling_steps"], 2);
+    // The paper's protocol by default: free lengths, Guo's random crop.
+    assert_eq!((&report["settings"]["lengths"], &report["settings"]["random_crop"]), (&"free".into(), &true.into()));
+    assert!(report["settings"]["empty_free_samples"].as_u64().is_some());
     assert!(stderr(&o).contains("| real | 32 |"), "{}", stderr(&o));
 
-    // Only the real and reconstruction rows.
+    // Only the real and reconstruction rows; ground-truth lengths and no crop jitter are recorded, and without the
+    // jitter the real row's draws change (its R-Precision or FID differs from the jittered one's).
     let mut short = args.to_vec();
-    short.push("--no-generated");
-    let report: Value = serde_json::from_str(&stdout(&ok(&short))).unwrap();
-    assert_eq!(report["rows"].as_array().unwrap().len(), 2);
+    short.extend(["--no-generated", "--lengths", "gt", "--no-random-crop"]);
+    let plain: Value = serde_json::from_str(&stdout(&ok(&short))).unwrap();
+    assert_eq!(plain["rows"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        (&plain["settings"]["lengths"], &plain["settings"]["random_crop"]),
+        (&"ground_truth".into(), &false.into())
+    );
+    assert_ne!(plain["rows"][0]["fid"], report["rows"][0]["fid"], "the random crop changed nothing");
 
     // A directory that is no evaluator, and too few items for a batch, are clear errors.
     let mut bad = args.to_vec();

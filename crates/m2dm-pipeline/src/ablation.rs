@@ -440,7 +440,7 @@ impl<'a> AblationReport<'a> {
             "The synthetic set ({} clips, seed {}), {} backend, written by `m2dm demo --ablation{}` in {:.0} s. \
              Each schedule's tiny denoiser ({} steps) was trained with seeds {:?} on the same VQ-VAE; each row is \
              the mean over the seeds ± the Student-t 95% interval over the seeds (each seed's value is its mean \
-             over {} replications of {} test items, sampled with {} of {} steps, {:?} lengths).\n\n",
+             over {} replications of {} test items, sampled with {} of {} steps, {} lengths).\n\n",
             plan.base.clips,
             plan.base.seed,
             self.backend,
@@ -452,7 +452,7 @@ impl<'a> AblationReport<'a> {
             st.items_per_replication,
             st.sampling_steps,
             st.diffusion_steps,
-            st.lengths,
+            st.lengths.label(),
         ));
         s.push_str("| schedule |");
         for m in Metric::ALL {

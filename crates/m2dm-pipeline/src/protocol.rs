@@ -103,6 +103,16 @@ pub enum Lengths {
     GroundTruth,
 }
 
+impl Lengths {
+    /// `free` or `ground-truth`, for reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            Lengths::Free => "free",
+            Lengths::GroundTruth => "ground-truth",
+        }
+    }
+}
+
 impl Default for EvalOptions {
     /// The paper's protocol.
     fn default() -> Self {
@@ -718,10 +728,7 @@ impl Report {
             st.items_per_replication,
             st.sampling_steps,
             st.diffusion_steps,
-            match st.lengths {
-                Lengths::Free => "free",
-                Lengths::GroundTruth => "ground-truth",
-            },
+            st.lengths.label(),
             if st.empty_free_samples > 0 {
                 format!(" ({} empty samples drawn again at the ground-truth length)", st.empty_free_samples)
             } else {

@@ -35,20 +35,11 @@ fn trained(
     load_run::<B>(dir, &device).unwrap()
 }
 
-/// Static priorities of the toy's codes, computed here from its sequences as `m2dm priority static` does
-/// (self-information normalised to mean 1 over the occurrences), then `[PAD]` at 1: scores from 0.6 to 1.7, so
-/// the schedules differ from code to code.
+/// Priorities that spread the codes' schedules far apart: even codes 1.8 (corrupted late), odd codes 0.2
+/// (early), `[PAD]` 1. The toy's code frequencies are too even for static priorities to warp much (0.91..1.17),
+/// so the scores are set, as a user's PRIORITY.json may set them.
 fn toy_priorities() -> Vec<f32> {
-    let mut counts = [0f64; CODES];
-    for (_, tokens) in toy() {
-        for t in tokens {
-            counts[t as usize] += 1.0;
-        }
-    }
-    let total: f64 = counts.iter().sum();
-    let raw: Vec<f64> = counts.iter().map(|&c| if c > 0.0 { -(c / total).ln() } else { 0.0 }).collect();
-    let mean: f64 = raw.iter().zip(&counts).map(|(r, c)| r * c / total).sum();
-    let mut scores: Vec<f32> = raw.iter().map(|r| (r / mean) as f32).collect();
+    let mut scores: Vec<f32> = (0..CODES).map(|k| if k % 2 == 0 { 1.8 } else { 0.2 }).collect();
     scores.push(1.0);
     scores
 }
@@ -64,11 +55,7 @@ fn a_tiny_model_learns_three_captions() {
 #[test]
 #[ignore = "heavy (400 training steps, 1.5 min unoptimised): scripts/test.sh --heavy runs it"]
 fn a_tiny_model_with_a_per_code_schedule_learns_three_captions() {
-    let scores = toy_priorities();
-    let (lo, hi) =
-        scores.iter().fold((f32::MAX, 0f32), |(lo, hi), &s| if s > 0.0 { (lo.min(s), hi.max(s)) } else { (lo, hi) });
-    assert!(hi - lo > 0.5, "the toy's priorities {lo}..{hi} would hardly warp the schedule");
-    learns_three_captions(Some(&scores), "toy-per-code");
+    learns_three_captions(Some(&toy_priorities()), "toy-per-code");
 }
 
 fn learns_three_captions(priorities: Option<&[f32]>, name: &str) {
