@@ -10,7 +10,9 @@
 #                                                 and the basic commands of a binary built on the wgpu backend
 #   scripts/test.sh --full [CARGO TEST ARGS...]   all three (what .ci/run runs)
 #
-# The default needs nothing but cargo. `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
+# The default needs nothing but cargo; with node and npm on the machine it also installs npm's `gltf-validator`
+# (the Khronos glTF-Validator, into $HOME/.cache/m2dm-npm) once, which checks every GLB the tests write
+# (tests/export_gltf.rs skips that check loudly without it). `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
 # (lavapipe), which gives wgpu an adapter on machines without a GPU. It is a second build of burn and the
 # workspace (the backend is chosen at compile time, DESIGN.md §9), which is why the default leaves it out. Extra
 # arguments go to every `cargo test`.
@@ -33,6 +35,15 @@ target_dir="${CARGO_TARGET_DIR:-$(cargo metadata --no-deps --format-version 1 | 
 
 # Ignored tests that are not heavy checks: they need what this machine may not have.
 not_heavy=(--skip wgpu_equivalence --skip minilm_real_weights_match_sentence_transformers)
+
+validator_dir="$HOME/.cache/m2dm-npm"
+if [ ! -d "$validator_dir/node_modules/gltf-validator" ] && command -v npm >/dev/null 2>&1; then
+    echo "installing npm's gltf-validator into $validator_dir (the Khronos glTF-Validator, for tests/export_gltf.rs)" >&2
+    mkdir -p "$validator_dir"
+    npm install --prefix "$validator_dir" --no-audit --no-fund --silent gltf-validator@2.0.0-dev.3.10 >&2 \
+        || echo "warning: could not install gltf-validator; tests/export_gltf.rs will skip the validator" >&2
+fi
+export M2DM_GLTF_VALIDATOR="${M2DM_GLTF_VALIDATOR:-$validator_dir/node_modules}"
 
 if [ "$mode" = fast ] || [ "$mode" = full ]; then
     cargo test --workspace "$@"

@@ -23,7 +23,7 @@ fn the_shipped_model_generates_a_motion_of_the_requested_length() {
     let joints = npy::read_f32(&out.join("joints.npy")).unwrap();
     assert_eq!(joints.shape, vec![40, 22, 3]);
     assert!(joints.data.iter().all(|v| v.is_finite()));
-    assert!(out.join("motion.bvh").is_file() && out.join("motion.gif").is_file());
+    assert!(out.join("motion.bvh").is_file() && out.join("motion.glb").is_file() && out.join("motion.gif").is_file());
     let params: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("params.json")).unwrap()).unwrap();
     assert!(params["model"].as_str().unwrap().ends_with("models/default"), "{}", params["model"]);

@@ -39,7 +39,7 @@ fn an_edit_and_a_continuation_keep_the_source_frames() {
     assert_eq!(a.data[..40 * row], b.data[..40 * row]);
     assert_eq!(a.data[80 * row..], b.data[80 * row..]);
     assert_ne!(a.data[40 * row..80 * row], b.data[40 * row..80 * row]);
-    for f in ["joints.npy", "tokens.json", "motion.bvh", "motion.gif"] {
+    for f in ["joints.npy", "tokens.json", "motion.bvh", "motion.glb", "motion.gif"] {
         assert!(edited.join(f).is_file(), "{f}");
     }
     let params = json(&edited.join("params.json"));
@@ -88,7 +88,7 @@ fn a_timeline_of_prompts_becomes_one_motion_with_its_timeline() {
     assert_eq!(spans, [(0, 80), (80, 120), (120, 180)]);
     assert_eq!(timeline["segments"][1]["text"], "a person jumps");
     assert_eq!(features(&out).shape[0], 180);
-    for f in ["joints.npy", "tokens.json", "params.json", "motion.bvh", "motion.gif"] {
+    for f in ["joints.npy", "tokens.json", "params.json", "motion.bvh", "motion.glb", "motion.gif"] {
         assert!(out.join(f).is_file(), "{f}");
     }
 

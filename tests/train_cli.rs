@@ -123,7 +123,7 @@ fn train_diffusion_and_generate_from_the_command_line() {
     assert_eq!((params["seed"].as_u64(), params["steps"].as_u64()), (Some(3), Some(5)));
     assert_eq!(params["text"], "a person walks forward");
     assert_eq!(params["schedule"], "uniform");
-    assert!(out.join("motion.bvh").is_file() && out.join("motion.gif").is_file());
+    assert!(out.join("motion.bvh").is_file() && out.join("motion.glb").is_file() && out.join("motion.gif").is_file());
 
     // The same seed gives the same tokens.
     let again = tmp.path().join("again");

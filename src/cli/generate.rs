@@ -2,8 +2,8 @@
 //!
 //! For each sample it writes, into OUTDIR (or OUTDIR/000, 001, ... with `--count` > 1):
 //! `features.npy` (de-normalised, T×263), `joints.npy` (T×22×3), `tokens.json`, `params.json`, and unless
-//! `--no-render`, `motion.bvh` and `motion.gif`. With `--edit SRC --span START:END` it regenerates a span of SRC,
-//! with `--prefix SRC --length L` it continues SRC ([`m2dm_pipeline::edit`] says how).
+//! `--no-render`, `motion.bvh`, `motion.glb` and `motion.gif`. With `--edit SRC --span START:END` it regenerates a
+//! span of SRC, with `--prefix SRC --length L` it continues SRC ([`m2dm_pipeline::edit`] says how).
 
 use std::path::PathBuf;
 use std::process::ExitCode;

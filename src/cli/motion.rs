@@ -1,4 +1,4 @@
-//! `m2dm motion ...`: conversions between feature and joint files, BVH import, and export to BVH and GIF.
+//! `m2dm motion ...`: conversions between feature and joint files, BVH import, and export to BVH, glTF and GIF.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -11,7 +11,7 @@ use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{DatasetKind, Joints, Skeleton, npy};
 
 use crate::cli::paths::check_distinct;
-use m2dm_motion_io::export::{bvh, render};
+use m2dm_motion_io::export::{bvh, gltf, render};
 use m2dm_motion_io::{arrays, import};
 
 /// Motion conversions and export.
@@ -91,6 +91,22 @@ pub enum MotionCommand {
         /// Length unit of the file.
         #[arg(long, value_enum, default_value_t = UnitsArg::M)]
         units: UnitsArg,
+    },
+    /// A glTF 2.0 binary (.glb) for game engines and viewers, on the t2m target skeleton (HumanML3D only).
+    ///
+    /// A node per joint (named as in the BVH export, with the same helper nodes at the branches), a skin, one
+    /// animation (`motion`: a rotation channel per joint, a translation channel for `Pelvis`, sampled at the
+    /// motion's fps) and a stick-figure mesh skinned to the skeleton. Metres, Y up, facing +Z at rest (a T-pose).
+    Gltf {
+        /// The motion.
+        #[command(flatten)]
+        input: MotionInput,
+        /// Output `.glb` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames per second of the motion.
+        #[arg(long, default_value_t = 20.0)]
+        fps: f64,
     },
     /// An animated GIF of the skeleton from a three-quarter view, with the floor and the root
     /// trajectory; the chains coloured as in HumanML3D's plots (right red, left blue, spine black).
@@ -229,6 +245,13 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             bvh::write_bvh(&out, &joints, &bvh::BvhOptions { fps, units })
                 .with_context(|| format!("cannot export {} to {}", source.display(), out.display()))?;
             eprintln!("wrote {} ({} frames at {fps} fps, {units:?})", out.display(), joints.frames());
+        }
+        MotionCommand::Gltf { input, out, fps } => {
+            check_distinct(&input.flags(), &[("--out", &out)])?;
+            let (joints, _, source) = load_motion(&input)?;
+            gltf::write_glb(&out, &joints, &gltf::GltfOptions { fps })
+                .with_context(|| format!("cannot export {} to {}", source.display(), out.display()))?;
+            eprintln!("wrote {} ({} frames at {fps} fps)", out.display(), joints.frames());
         }
         MotionCommand::Render { input, out, fps, size, title, camera } => {
             check_distinct(&input.flags(), &[("--out", &out)])?;

@@ -15,7 +15,7 @@ pub struct OutputArgs {
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
-    /// Do not write motion.bvh and motion.gif.
+    /// Do not write motion.bvh, motion.glb and motion.gif.
     #[arg(long)]
     pub no_render: bool,
     /// Width and height of motion.gif, pixels.

@@ -1,5 +1,5 @@
 //! The generation folder: what `m2dm generate` and `m2dm compose` write for one motion (`features.npy`,
-//! `joints.npy`, `tokens.json`, `params.json`, and unless asked not to `motion.bvh` and `motion.gif`; a composed
+//! `joints.npy`, `tokens.json`, `params.json`, and unless asked not to `motion.bvh`, `motion.glb` and `motion.gif`; a composed
 //! motion adds `timeline.json`), the check that a folder holds nothing of the user's before anything is written
 //! into it, and reading such a folder (or a features `.npy`, or a BVH file) back as the source of an edit.
 
@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::tensor::backend::Backend;
 use m2dm_core::{Features, npy};
-use m2dm_motion_io::export::{bvh, render};
+use m2dm_motion_io::export::{bvh, gltf, render};
 use serde::Serialize;
 
 use crate::edit::TimelineSegment;
@@ -19,8 +19,16 @@ use crate::generator::{Generator, Motion};
 pub const GENERATORS: [&str; 2] = ["m2dm generate", "m2dm compose"];
 
 /// The files a generation writes into its folder.
-pub const OUTPUT_FILES: [&str; 7] =
-    ["features.npy", "joints.npy", "tokens.json", "params.json", "motion.bvh", "motion.gif", "timeline.json"];
+pub const OUTPUT_FILES: [&str; 8] = [
+    "features.npy",
+    "joints.npy",
+    "tokens.json",
+    "params.json",
+    "motion.bvh",
+    "motion.glb",
+    "motion.gif",
+    "timeline.json",
+];
 
 /// `tokens.json`: the sampled ids.
 #[derive(Serialize)]
@@ -83,7 +91,8 @@ pub fn check_output_dir(out: &Path, force: bool, command: &str) -> Result<()> {
 }
 
 /// Writes one motion's files into `dir` (created if missing): features, joints, tokens and `params`, and with
-/// `gif_size` the BVH and a GIF of that many pixels a side, captioned with `titles` (`(first frame, caption)`).
+/// `gif_size` the BVH, the glTF binary and a GIF of that many pixels a side, captioned with `titles` (`(first
+/// frame, caption)`).
 ///
 /// # Errors
 /// A file that cannot be written, captions out of order.
@@ -112,6 +121,7 @@ pub fn write_motion<B: Backend>(
     if let Some(size) = gif_size {
         let fps = f64::from(generator.layout().fps);
         bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, units: bvh::Units::Metres })?;
+        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps })?;
         let options = render::RenderOptions { fps, titles, size, ..Default::default() };
         render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
     }

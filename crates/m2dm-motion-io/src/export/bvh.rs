@@ -59,10 +59,11 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use m2dm_core::quat::{self, Quat, Vec3};
-use m2dm_core::{Joints, Skeleton};
+use m2dm_core::Joints;
+use m2dm_core::quat::{self, Vec3};
 
-use super::{Error, Result, check_fps, check_motion};
+use super::rig::{Node, Rig};
+use super::{Result, check_fps};
 
 /// Axis indices of the root's rotation channels, in the order written (ZXY).
 pub const ROOT_ORDER: [usize; 3] = [2, 0, 1];
@@ -118,118 +119,6 @@ pub fn bvh_joint_name(name: &str) -> String {
         })
         .collect::<Vec<_>>()
         .join("_")
-}
-
-/// Where a BVH joint's global rotation comes from.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Rot {
-    /// The root's heading (yaw).
-    Heading,
-    /// The rotation of the bone ending at this t2m joint.
-    Bone(usize),
-}
-
-/// One joint of the BVH hierarchy.
-#[derive(Clone, Debug)]
-struct Node {
-    name: String,
-    parent: Option<usize>,
-    /// Offset from the parent, metres.
-    offset: Vec3,
-    rot: Rot,
-    /// Offset of the end site, metres, for a joint whose child is a leaf.
-    end_site: Option<Vec3>,
-}
-
-/// The BVH hierarchy of a skeleton with target offsets, in file (depth-first) order.
-fn plan(skel: &Skeleton, offsets: &[Vec3]) -> Vec<Node> {
-    let children: Vec<Vec<usize>> =
-        (0..skel.len()).map(|j| (0..skel.len()).filter(|&c| skel.parents[c] == Some(j)).collect()).collect();
-    // The child that continues `j`'s own chain (spine3 → neck), as opposed to chains that start at `j`.
-    let continues = |j: usize, c: usize| skel.chains.iter().any(|ch| ch.windows(2).skip(1).any(|w| w == [j, c]));
-    let mut nodes = Vec::new();
-    add_joint(skel, offsets, &children, &continues, 0, None, [0.0; 3], &mut nodes);
-    nodes
-}
-
-#[allow(clippy::too_many_arguments)]
-fn add_joint(
-    skel: &Skeleton,
-    offsets: &[Vec3],
-    children: &[Vec<usize>],
-    continues: &dyn Fn(usize, usize) -> bool,
-    j: usize,
-    parent: Option<usize>,
-    offset: Vec3,
-    nodes: &mut Vec<Node>,
-) {
-    let kids = &children[j];
-    let main = match (parent, kids.as_slice()) {
-        (None, _) => None,
-        (_, [only]) => Some(*only),
-        _ => kids.iter().copied().find(|&c| continues(j, c)),
-    };
-    let rot = main.map_or(Rot::Heading, Rot::Bone);
-    let me = nodes.len();
-    nodes.push(Node { name: bvh_joint_name(skel.names[j]), parent, offset, rot, end_site: None });
-    for &c in kids {
-        let holder = if Some(c) == main {
-            me
-        } else {
-            let name = format!("{}_{}", bvh_joint_name(skel.names[j]), bvh_joint_name(skel.names[c]));
-            nodes.push(Node { name, parent: Some(me), offset: [0.0; 3], rot: Rot::Bone(c), end_site: None });
-            nodes.len() - 1
-        };
-        if children[c].is_empty() {
-            nodes[holder].end_site = Some(offsets[c]);
-        } else {
-            add_joint(skel, offsets, children, continues, c, Some(holder), offsets[c], nodes);
-        }
-    }
-}
-
-/// The shortest rotation taking unit `u` to unit `d`, also when they are opposite (where
-/// HumanML3D's `qbetween` returns the identity).
-fn between(u: Vec3, d: Vec3) -> Quat {
-    let q = quat::qbetween(u, d);
-    if quat::norm(quat::sub(quat::qrot(q, u), d)) < 1e-6 {
-        return q;
-    }
-    let helper = if u[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
-    quat::from_axis_angle(quat::normalize(quat::cross(u, helper)), std::f64::consts::PI)
-}
-
-/// The heading angle (about Y, radians) that turns +Z to the facing direction of hips and
-/// shoulders; `None` when the body lies so that the direction is undefined.
-fn heading(skel: &Skeleton, frame: &[Vec3]) -> Option<f64> {
-    let [r_hip, l_hip, r_sdr, l_sdr] = skel.face_joints;
-    let across = quat::add(quat::sub(frame[l_hip], frame[r_hip]), quat::sub(frame[l_sdr], frame[r_sdr]));
-    // forward = across × up, on the floor plane.
-    let (fx, fz) = (-across[2], across[0]);
-    (fx.hypot(fz) > 1e-9).then(|| fx.atan2(fz))
-}
-
-/// Local rotations of every BVH joint in one frame (file order).
-fn local_rotations(skel: &Skeleton, nodes: &[Node], frame: &[Vec3], yaw: f64) -> Vec<Quat> {
-    let mut global = vec![quat::IDENTITY; nodes.len()];
-    let mut local = vec![quat::IDENTITY; nodes.len()];
-    for (i, node) in nodes.iter().enumerate() {
-        let parent = node.parent.map_or(quat::IDENTITY, |p| global[p]);
-        local[i] = match node.rot {
-            Rot::Heading => quat::from_axis_angle([0.0, 1.0, 0.0], yaw),
-            Rot::Bone(c) => {
-                let p = skel.parents[c].unwrap_or(0);
-                let bone = quat::sub(frame[c], frame[p]);
-                if quat::norm(bone) < 1e-12 {
-                    quat::IDENTITY
-                } else {
-                    between(skel.raw_offsets[c], quat::normalize(quat::qrot(quat::qinv(parent), bone)))
-                }
-            }
-        };
-        global[i] = quat::qmul(parent, local[i]);
-    }
-    local
 }
 
 /// The rotation matrix of `angle` radians about axis `axis` (0 = X, 1 = Y, 2 = Z), row-major.
@@ -329,23 +218,9 @@ fn num(s: &mut String, v: f64, decimals: usize) {
 /// are refused: KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion, a
 /// non-finite position or a frame rate that is not positive.
 pub fn to_bvh_string(joints: &Joints, options: &BvhOptions) -> Result<String> {
-    let skel = Skeleton::t2m();
-    if joints.joints != skel.len() {
-        return Err(Error::Skeleton {
-            exporter: "BVH export",
-            expected: "the 22-joint HumanML3D (t2m) skeleton",
-            found: joints.joints,
-            hint: if joints.joints == Skeleton::kit().len() {
-                " (a KIT-ML motion: BVH export supports HumanML3D's t2m skeleton only, KIT has no target skeleton)"
-            } else {
-                ""
-            },
-        });
-    }
-    check_motion(joints)?;
+    let rig = Rig::for_motion(joints, "BVH export")?;
     check_fps(options.fps)?;
-    let offsets = skel.target_offsets().ok_or_else(|| Error::invalid("t2m skeleton", "has no target offsets"))?;
-    let nodes = plan(&skel, &offsets);
+    let nodes = &rig.nodes;
     let scale = options.units.per_metre();
     let decimals = match options.units {
         Units::Metres => 6,
@@ -354,14 +229,11 @@ pub fn to_bvh_string(joints: &Joints, options: &BvhOptions) -> Result<String> {
 
     let mut s = String::with_capacity(1024 + joints.frames() * nodes.len() * 36);
     s.push_str("HIERARCHY\n");
-    write_node(&mut s, &nodes, 0, 0, scale, decimals);
+    write_node(&mut s, nodes, 0, 0, scale, decimals);
     let _ = write!(s, "MOTION\nFrames: {}\nFrame Time: {:.7}\n", joints.frames(), 1.0 / options.fps);
 
     let mut prev: Vec<Option<[f64; 3]>> = vec![None; nodes.len()];
-    let mut yaw = 0.0;
-    for frame in joints.to_frames_f64() {
-        yaw = heading(&skel, &frame).unwrap_or(yaw);
-        let local = local_rotations(&skel, &nodes, &frame, yaw);
+    for (frame, local) in joints.to_frames_f64().iter().zip(rig.local_rotations(joints)) {
         for (k, v) in frame[0].iter().enumerate() {
             if k > 0 {
                 s.push(' ');
@@ -483,64 +355,5 @@ mod tests {
         }
         let last = prev.unwrap();
         assert!((last[2] - std::f64::consts::TAU * 2.0).abs() < 1e-9, "two turns unwrap to 720°: {last:?}");
-    }
-
-    #[test]
-    fn hierarchy_has_helpers_only_at_the_branches() {
-        let skel = Skeleton::t2m();
-        let nodes = plan(&skel, &skel.target_offsets().unwrap());
-        let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
-        let zero: Vec<&str> = nodes.iter().filter(|n| n.offset == [0.0; 3]).map(|n| n.name.as_str()).collect();
-        assert_eq!(
-            zero,
-            ["Pelvis", "Pelvis_L_Hip", "Pelvis_R_Hip", "Pelvis_Spine1", "Spine3_L_Collar", "Spine3_R_Collar"]
-        );
-        assert_eq!(nodes.len(), 17 + 5);
-        assert_eq!(nodes.iter().filter(|n| n.end_site.is_some()).count(), 5);
-        for leaf in ["L_Foot", "R_Foot", "Head", "L_Wrist", "R_Wrist"] {
-            assert!(!names.contains(&leaf), "{leaf} is an end site");
-        }
-        let spine3 = names.iter().position(|n| *n == "Spine3").unwrap();
-        assert_eq!(nodes[spine3].rot, Rot::Bone(12), "spine3 turns the neck");
-    }
-
-    /// FK over the hierarchy reproduces a target-length pose exactly, also with bones opposite
-    /// to their rest direction (an arm straight up) that HumanML3D's `qbetween` cannot turn.
-    #[test]
-    fn hierarchy_fk_reproduces_target_length_poses() {
-        let skel = Skeleton::t2m();
-        let offsets = skel.target_offsets().unwrap();
-        let mut q = vec![quat::IDENTITY; 22];
-        q[0] = quat::from_axis_angle([0.0, 1.0, 0.0], 2.5);
-        q[1] = quat::from_axis_angle([0.0, 0.0, 1.0], -0.3);
-        q[3] = quat::from_axis_angle([1.0, 0.0, 0.0], 0.25);
-        q[4] = quat::from_axis_angle([1.0, 0.0, 0.0], 0.9);
-        q[13] = quat::from_axis_angle([0.0, 1.0, 0.0], 0.2);
-        q[17] = quat::from_axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI);
-        let frame = m2dm_core::kinematics::forward_kinematics(&skel, &[q], &[[0.3, 0.95, -1.0]], &offsets).remove(0);
-        let nodes = plan(&skel, &offsets);
-        let local = local_rotations(&skel, &nodes, &frame, heading(&skel, &frame).unwrap());
-        let mut global = vec![quat::IDENTITY; nodes.len()];
-        let mut pos = vec![frame[0]; nodes.len()];
-        let mut got = vec![frame[0]];
-        for (i, n) in nodes.iter().enumerate() {
-            if let Some(p) = n.parent {
-                pos[i] = quat::add(pos[p], quat::qrot(global[p], n.offset));
-                global[i] = quat::qmul(global[p], local[i]);
-                if n.offset != [0.0; 3] {
-                    got.push(pos[i]);
-                }
-            } else {
-                global[i] = local[i];
-            }
-            if let Some(e) = n.end_site {
-                got.push(quat::add(pos[i], quat::qrot(global[i], e)));
-            }
-        }
-        assert_eq!(got.len(), 22);
-        for p in &frame {
-            let nearest = got.iter().map(|g| quat::norm(quat::sub(*g, *p))).fold(f64::INFINITY, f64::min);
-            assert!(nearest < 1e-9, "{p:?} not reproduced ({nearest})");
-        }
     }
 }

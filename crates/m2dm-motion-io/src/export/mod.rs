@@ -1,4 +1,5 @@
-//! Motion export: BVH files for animation tools ([`bvh`]) and animated GIF previews ([`render`]).
+//! Motion export: BVH files for animation tools ([`bvh`]), glTF binaries for game engines and viewers ([`gltf`]),
+//! and animated GIF previews ([`render`]).
 //!
 //! Both take joint positions ([`Joints`], `(T, J, 3)`, metres, Y up) as `m2dm motion joints`
 //! writes them or as `recover_from_ric` returns them, so `m2dm motion bvh|render`, `m2dm generate`
@@ -7,7 +8,9 @@
 use m2dm_core::{DatasetKind, Joints, Skeleton};
 
 pub mod bvh;
+pub mod gltf;
 pub mod render;
+mod rig;
 
 pub use crate::error::{Error, Result};
 

@@ -1,0 +1,303 @@
+//! glTF export checked by an independent reader (gltf-rs) and forward kinematics written here from the glTF 2.0
+//! specification (a node's local transform is translation · rotation · scale, its world transform the product
+//! down the node hierarchy; a skinned vertex is Σ weight · world(joint) · inverse bind matrix · vertex): the posed
+//! skeleton must put every t2m joint where the input joints are, and the stick figure must move with it.
+
+#![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
+
+mod common;
+
+use std::collections::HashMap;
+
+use common::cli::{fixture, m2dm, s, stderr};
+use gltf::animation::util::ReadOutputs;
+use m2dm_core::synth::{Action, generate_actions};
+use m2dm_core::{Joints, Skeleton, npy};
+use m2dm_motion_io::export::bvh::bvh_joint_name;
+use m2dm_motion_io::export::gltf::{GltfOptions, to_glb};
+
+type V3 = [f64; 3];
+type Q = [f64; 4]; // x, y, z, w, as glTF
+
+fn qrot(q: Q, v: V3) -> V3 {
+    let [x, y, z, w] = q;
+    let u = [x, y, z];
+    let cross = |a: V3, b: V3| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let t = cross(u, v).map(|c| 2.0 * c);
+    let ut = cross(u, t);
+    [v[0] + w * t[0] + ut[0], v[1] + w * t[1] + ut[1], v[2] + w * t[2] + ut[2]]
+}
+
+fn qmul(a: Q, b: Q) -> Q {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+fn dist(a: V3, b: V3) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// A loaded file: nodes (name, parent, rest translation and rotation), the animation's keyframe times and
+/// per-node tracks, the skin's joints and inverse bind matrices, and the skinned mesh.
+struct Loaded {
+    names: Vec<String>,
+    parents: Vec<Option<usize>>,
+    rest: Vec<(V3, Q)>,
+    times: Vec<f32>,
+    translations: HashMap<usize, Vec<V3>>,
+    rotations: HashMap<usize, Vec<Q>>,
+    skin_joints: Vec<usize>,
+    inverse_bind: Vec<[[f32; 4]; 4]>,
+    vertices: Vec<(V3, usize)>,
+}
+
+fn load(bytes: &[u8]) -> Loaded {
+    let g = gltf::Gltf::from_slice(bytes).unwrap();
+    let blob = g.blob.clone().expect("a GLB binary chunk");
+    let buffers = |b: gltf::Buffer<'_>| (b.index() == 0).then_some(&blob[..]);
+    let n = g.nodes().count();
+    let mut parents = vec![None; n];
+    for node in g.nodes() {
+        for c in node.children() {
+            parents[c.index()] = Some(node.index());
+        }
+    }
+    let names = g.nodes().map(|n| n.name().unwrap_or("").to_owned()).collect();
+    let rest = g
+        .nodes()
+        .map(|n| {
+            let (t, r, s) = n.transform().decomposed();
+            assert_eq!(s, [1.0; 3], "no scale");
+            (t.map(f64::from), r.map(f64::from))
+        })
+        .collect();
+    let animation = g.animations().next().expect("one animation");
+    assert_eq!(animation.name(), Some("motion"));
+    let (mut times, mut translations, mut rotations) = (Vec::new(), HashMap::new(), HashMap::new());
+    for channel in animation.channels() {
+        let reader = channel.reader(buffers);
+        times = reader.read_inputs().unwrap().collect();
+        let node = channel.target().node().index();
+        match reader.read_outputs().unwrap() {
+            ReadOutputs::Translations(t) => {
+                translations.insert(node, t.map(|v| v.map(f64::from)).collect());
+            }
+            ReadOutputs::Rotations(r) => {
+                rotations.insert(node, r.into_f32().map(|q| q.map(f64::from)).collect());
+            }
+            _ => panic!("only translations and rotations are animated"),
+        }
+    }
+    let skin = g.skins().next().expect("one skin");
+    let skin_joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+    let inverse_bind = skin.reader(buffers).read_inverse_bind_matrices().unwrap().collect();
+    let mesh_node = g.nodes().find(|n| n.mesh().is_some()).expect("a mesh node");
+    assert_eq!(mesh_node.skin().map(|s| s.index()), Some(0), "the mesh is skinned");
+    assert!(parents[mesh_node.index()].is_none(), "a skinned mesh node is a root node");
+    let primitive = mesh_node.mesh().unwrap().primitives().next().unwrap();
+    let reader = primitive.reader(buffers);
+    let positions: Vec<[f32; 3]> = reader.read_positions().unwrap().collect();
+    let joints: Vec<[u16; 4]> = reader.read_joints(0).unwrap().into_u16().collect();
+    let weights: Vec<[f32; 4]> = reader.read_weights(0).unwrap().into_f32().collect();
+    let vertices = positions
+        .iter()
+        .zip(&joints)
+        .zip(&weights)
+        .map(|((p, j), w)| {
+            assert_eq!(*w, [1.0, 0.0, 0.0, 0.0], "each vertex follows one joint");
+            (p.map(f64::from), usize::from(j[0]))
+        })
+        .collect();
+    Loaded { names, parents, rest, times, translations, rotations, skin_joints, inverse_bind, vertices }
+}
+
+impl Loaded {
+    /// Every node's world position and rotation at keyframe `k`.
+    fn pose(&self, k: usize) -> Vec<(V3, Q)> {
+        let mut world: Vec<Option<(V3, Q)>> = vec![None; self.names.len()];
+        fn at(l: &Loaded, k: usize, i: usize, world: &mut Vec<Option<(V3, Q)>>) -> (V3, Q) {
+            if let Some(w) = world[i] {
+                return w;
+            }
+            let t = l.translations.get(&i).map_or(l.rest[i].0, |v| v[k]);
+            let r = l.rotations.get(&i).map_or(l.rest[i].1, |v| v[k]);
+            let w = match l.parents[i] {
+                None => (t, r),
+                Some(p) => {
+                    let (pt, pr) = at(l, k, p, world);
+                    (add(pt, qrot(pr, t)), qmul(pr, r))
+                }
+            };
+            world[i] = Some(w);
+            w
+        }
+        (0..self.names.len()).map(|i| at(self, k, i, &mut world)).collect()
+    }
+
+    /// The largest distance between the posed t2m joints and `joints`, over every frame.
+    fn max_error(&self, joints: &Joints) -> f64 {
+        let skel = Skeleton::t2m();
+        let index: Vec<usize> = skel
+            .names
+            .iter()
+            .map(|n| {
+                let name = bvh_joint_name(n);
+                self.names.iter().position(|m| *m == name).unwrap_or_else(|| panic!("no node {name}"))
+            })
+            .collect();
+        let frames = joints.to_frames_f64();
+        assert_eq!(self.times.len(), frames.len());
+        let mut worst = 0.0f64;
+        for (k, frame) in frames.iter().enumerate() {
+            let pose = self.pose(k);
+            for (j, &node) in index.iter().enumerate() {
+                worst = worst.max(dist(pose[node].0, frame[j]));
+            }
+        }
+        worst
+    }
+}
+
+fn has_target_lengths(joints: &Joints) -> bool {
+    let skel = Skeleton::t2m();
+    let offsets = skel.target_offsets().unwrap();
+    joints.to_frames_f64().iter().all(|f| {
+        (1..22).all(|c| {
+            let p = skel.parents[c].unwrap();
+            (dist(f[c], f[p]) - offsets[c].iter().map(|x| x * x).sum::<f64>().sqrt()).abs() < 1e-4
+        })
+    })
+}
+
+/// The real HumanML3D clip (it turns around) and synthetic clips, which have the target's bone lengths: the
+/// posed skeleton reproduces them to float precision, keyframes are at i / fps, and the rest pose is the bind pose.
+#[test]
+fn the_posed_skeleton_is_the_motion() {
+    let real = npy::read_joints(&fixture("012314_joints.npy"), 22).unwrap();
+    let synth = generate_actions(&[Action::Walk, Action::Jump, Action::SitDown], 4).unwrap().joints;
+    for (what, joints) in [("HumanML3D 012314", real), ("synthetic", synth)] {
+        assert!(has_target_lengths(&joints), "{what}: the check needs target lengths");
+        let loaded = load(&to_glb(&joints, &GltfOptions { fps: 20.0 }).unwrap());
+        let err = loaded.max_error(&joints);
+        assert!(err < 1e-4, "{what}: posed joints are {err} m off");
+        for (k, &t) in loaded.times.iter().enumerate() {
+            assert!((f64::from(t) - k as f64 / 20.0).abs() < 1e-5);
+        }
+        // Every skeleton node is a skin joint, and each inverse bind matrix undoes its node's rest transform.
+        assert_eq!(loaded.skin_joints.len(), loaded.names.len() - 1, "all but the mesh node");
+        let mut rest_world = vec![[0.0; 3]; loaded.names.len()];
+        for i in 0..loaded.names.len() {
+            rest_world[i] = loaded.parents[i].map_or(loaded.rest[i].0, |p| add(rest_world[p], loaded.rest[i].0));
+        }
+        for (&j, m) in loaded.skin_joints.iter().zip(&loaded.inverse_bind) {
+            let moved = [0, 1, 2].map(|r| f64::from(m[3][r]) + rest_world[j][r]);
+            assert!(moved.iter().all(|v| v.abs() < 1e-5), "joint {j}: {m:?}");
+        }
+    }
+}
+
+/// The stick figure moves with the skeleton: at every tenth frame, each bone's box, skinned as the spec says, is
+/// centred on the midpoint of its joint and one of that joint's children.
+#[test]
+fn the_skinned_stick_figure_follows_the_joints() {
+    let joints = npy::read_joints(&fixture("012314_joints.npy"), 22).unwrap();
+    let loaded = load(&to_glb(&joints, &GltfOptions::default()).unwrap());
+    assert_eq!(loaded.vertices.len() % 8, 0);
+    let boxes = loaded.vertices.len() / 8;
+    assert_eq!(boxes, 21, "a box per bone of the t2m skeleton (the helpers at the branches have no length)");
+    for k in (0..loaded.times.len()).step_by(10) {
+        let pose = loaded.pose(k);
+        for b in loaded.vertices.chunks(8) {
+            let joint = loaded.skin_joints[b[0].1];
+            let m = loaded.inverse_bind[b[0].1];
+            let (wt, wr) = pose[joint];
+            let skinned: Vec<V3> = b
+                .iter()
+                .map(|(v, _)| {
+                    let bind = [0, 1, 2].map(|r| v[r] + f64::from(m[3][r]));
+                    add(wt, qrot(wr, bind))
+                })
+                .collect();
+            let centroid = skinned.iter().fold([0.0; 3], |a, v| add(a, v.map(|x| x / 8.0)));
+            let children: Vec<usize> =
+                (0..loaded.parents.len()).filter(|&c| loaded.parents[c] == Some(joint)).collect();
+            let on_a_bone = children.iter().any(|&c| dist(centroid, add(wt, pose[c].0).map(|x| x / 2.0)) < 1e-4);
+            assert!(on_a_bone, "frame {k}: the box of {} is not on one of its bones", loaded.names[joint]);
+        }
+    }
+}
+
+#[test]
+fn cli_writes_glb_from_features_and_joints_and_refuses_kit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let want = npy::read_joints(&fixture("012314_joints.npy"), 22).unwrap();
+    for (flag, file) in [("--features", "012314_features.npy"), ("--joints", "012314_joints.npy")] {
+        let out = tmp.path().join("m.glb");
+        let o = m2dm(&["motion", "gltf", flag, s(&fixture(file)), "--out", s(&out)]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let bytes = std::fs::read(&out).unwrap();
+        assert_eq!(&bytes[..4], b"glTF");
+        let err = load(&bytes).max_error(&want);
+        assert!(err < 1e-3, "{flag}: {err} m");
+    }
+    let kit = tmp.path().join("kit_joints.npy");
+    npy::write_f32(&kit, &[4, 21, 3], &[0.1; 4 * 21 * 3]).unwrap();
+    let out = tmp.path().join("kit.glb");
+    let o = m2dm(&["motion", "gltf", "--joints", s(&kit), "--out", s(&out)]);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("KIT") && e.contains("kit_joints.npy"), "{e}");
+    assert!(!out.exists(), "no output on error");
+    let o = m2dm(&["motion", "gltf", "--joints", s(&fixture("012314_joints.npy")), "--out", s(&out), "--fps", "0"]);
+    assert!(!o.status.success() && stderr(&o).contains("fps"), "{}", stderr(&o));
+}
+
+/// Environment variable naming the `node_modules` directory that holds npm's `gltf-validator` (default:
+/// `$HOME/.cache/m2dm-npm/node_modules`, where `.ci/run` installs it).
+const VALIDATOR_ENV: &str = "M2DM_GLTF_VALIDATOR";
+/// Set to 1 (CI does), a missing validator fails the test instead of skipping it.
+const REQUIRE_VALIDATOR_ENV: &str = "M2DM_REQUIRE_GLTF_VALIDATOR";
+
+/// The Khronos glTF-Validator reports zero errors and zero warnings on what we write: the real clip, a synthetic
+/// one, a single frame, and what `generate` writes is the same writer.
+#[test]
+fn the_khronos_validator_finds_no_error_and_no_warning() {
+    use std::io::Write as _;
+    let modules = std::env::var_os(VALIDATOR_ENV)
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache/m2dm-npm/node_modules")));
+    let modules = modules.filter(|m| m.join("gltf-validator").is_dir());
+    let node_works = std::process::Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
+    let (Some(modules), true) = (modules, node_works) else {
+        let why = "SKIPPED: the Khronos glTF-Validator was not found (node, and npm's gltf-validator in \
+                   $M2DM_GLTF_VALIDATOR or $HOME/.cache/m2dm-npm/node_modules; .ci/run installs both)";
+        assert!(std::env::var(REQUIRE_VALIDATOR_ENV).as_deref() != Ok("1"), "{why}, and {REQUIRE_VALIDATOR_ENV}=1");
+        let _ = writeln!(std::io::stderr(), "{why}");
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let real = npy::read_joints(&fixture("012314_joints.npy"), 22).unwrap();
+    let synth = generate_actions(&[Action::WaveLeftHand, Action::Walk], 2).unwrap().joints;
+    let one = Joints { positions: real.positions[..22].to_vec(), joints: 22 };
+    let mut files = Vec::new();
+    for (name, joints) in [("real", &real), ("synth", &synth), ("one_frame", &one)] {
+        let path = tmp.path().join(format!("{name}.glb"));
+        std::fs::write(&path, to_glb(joints, &GltfOptions::default()).unwrap()).unwrap();
+        files.push(path);
+    }
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/validate_gltf.mjs");
+    let o = std::process::Command::new("node").arg(&script).args(&files).env("NODE_PATH", &modules).output().unwrap();
+    let report = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{report}");
+    assert!(o.status.success(), "the validator found problems:\n{report}{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(report.matches(": 0 errors, 0 warnings").count(), 3, "{report}");
+}
