@@ -1,6 +1,7 @@
 //! Blender imports what we export (Debian's `blender`, headless): our BVH and our glTF binary of the HumanML3D
-//! clip and of a synthetic clip, posed by Blender at every tenth frame (scripts/blender_positions.py), put the
-//! root within 1 mm of `joints.npy` and every bone of the t2m skeleton within 0.5° of its direction there.
+//! clip and of a synthetic clip, with t2m's and with Mixamo's joint names, posed by Blender at every tenth frame
+//! (scripts/blender_positions.py), put the root within 1 mm of `joints.npy` and every bone of the t2m skeleton
+//! within 0.5° of its direction there.
 //!
 //! Without Blender the test prints a `SKIPPED` line and checks nothing; `M2DM_REQUIRE_BLENDER=1` (set by CI,
 //! which installs it) makes that a failure.
@@ -17,7 +18,7 @@ use std::process::Command;
 use common::cli::{fixture, m2dm, s, stderr};
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, Skeleton, npy};
-use m2dm_motion_io::export::bvh::bvh_joint_name;
+use m2dm_motion_io::export::names::RigNames;
 
 /// Set to 1, a missing Blender fails the test instead of skipping it.
 const REQUIRE_ENV: &str = "M2DM_REQUIRE_BLENDER";
@@ -71,17 +72,17 @@ fn blender_positions(file: &Path, out: &Path) -> HashMap<usize, HashMap<String, 
 }
 
 /// The worst root distance (m) and bone-direction angle (degrees) between Blender's pose and `joints`. A t2m
-/// joint is the head of the bone named after it, or (a BVH end site) the tail of its parent's bone.
-fn compare(frames: &HashMap<usize, HashMap<String, V3>>, joints: &Joints) -> (f64, f64) {
+/// joint is the head of the bone `rig` names after it, or (a BVH end site) the tail of its parent's bone.
+fn compare(frames: &HashMap<usize, HashMap<String, V3>>, joints: &Joints, rig: RigNames) -> (f64, f64) {
     let skel = Skeleton::t2m();
     let want = joints.to_frames_f64();
     let (mut root, mut angle) = (0.0f64, 0.0f64);
     assert!(frames.len() >= want.len() / 10, "{} frames sampled of {}", frames.len(), want.len());
     for (&k, bones) in frames {
         let at = |j: usize| -> V3 {
-            let name = bvh_joint_name(skel.names[j]);
+            let name = rig.joint(&skel, j);
             bones.get(&name).copied().unwrap_or_else(|| {
-                let parent = bvh_joint_name(skel.names[skel.parents[j].unwrap()]);
+                let parent = rig.joint(&skel, skel.parents[j].unwrap());
                 bones.get(&format!("{parent}/tail")).copied().unwrap_or_else(|| panic!("no bone for {name}"))
             })
         };
@@ -109,13 +110,15 @@ fn blender_imports_our_bvh_and_glb_as_the_motion() {
     npy::write_f32(&synth, &shape, &clip.positions.iter().flatten().copied().collect::<Vec<f32>>()).unwrap();
     for joints_file in [fixture("012314_joints.npy"), synth] {
         let joints = npy::read_joints(&joints_file, 22).unwrap();
-        for format in ["bvh", "gltf"] {
+        for (format, rig) in ["bvh", "gltf"].into_iter().flat_map(|f| [(f, RigNames::T2m), (f, RigNames::Mixamo)]) {
             let file = tmp.path().join(format!("m.{}", if format == "bvh" { "bvh" } else { "glb" }));
-            let o = m2dm(&["motion", format, "--joints", s(&joints_file), "--out", s(&file)]);
+            let name = if rig == RigNames::Mixamo { "mixamo" } else { "t2m" };
+            let o = m2dm(&["motion", format, "--joints", s(&joints_file), "--out", s(&file), "--rig", name]);
             assert!(o.status.success(), "{}", stderr(&o));
             let frames = blender_positions(&file, &tmp.path().join("positions.json"));
-            let (root, angle) = compare(&frames, &joints);
-            eprintln!("{} as {format}: root within {root:.1e} m, bones within {angle:.1e}°", joints_file.display());
+            let (root, angle) = compare(&frames, &joints, rig);
+            let clip = joints_file.display();
+            eprintln!("{clip} as {format}, {name} rig: root within {root:.1e} m, bones within {angle:.1e}°");
             assert!(root < 1e-3, "{format}: the root is {root} m off");
             assert!(angle < 0.5, "{format}: a bone is {angle}° off");
         }

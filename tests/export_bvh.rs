@@ -216,7 +216,7 @@ fn synthetic_clips_come_back_within_a_millimetre() {
 #[test]
 fn centimetres_scale_offsets_and_positions_and_fps_sets_the_frame_time() {
     let clip = generate_actions(&[Action::Walk], 3).unwrap();
-    let options = BvhOptions { fps: 30.0, units: Units::Centimetres };
+    let options = BvhOptions { fps: 30.0, units: Units::Centimetres, ..BvhOptions::default() };
     let parsed = parse(&to_bvh_string(&clip.joints, &options).unwrap());
     assert!((parsed.frame_time - 1.0 / 30.0).abs() < 1e-6);
     let err = max_error(&parsed, &clip.joints, 100.0);

@@ -13,8 +13,8 @@ use common::cli::{fixture, m2dm, s, stderr};
 use gltf::animation::util::ReadOutputs;
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, Skeleton, npy};
-use m2dm_motion_io::export::bvh::bvh_joint_name;
 use m2dm_motion_io::export::gltf::{GltfOptions, to_glb};
+use m2dm_motion_io::export::names::RigNames;
 
 type V3 = [f64; 3];
 type Q = [f64; 4]; // x, y, z, w, as glTF
@@ -144,14 +144,12 @@ impl Loaded {
         (0..self.names.len()).map(|i| at(self, k, i, &mut world)).collect()
     }
 
-    /// The largest distance between the posed t2m joints and `joints`, over every frame.
-    fn max_error(&self, joints: &Joints) -> f64 {
+    /// The largest distance between the posed t2m joints (nodes named by `rig`) and `joints`, over every frame.
+    fn max_error(&self, joints: &Joints, rig: RigNames) -> f64 {
         let skel = Skeleton::t2m();
-        let index: Vec<usize> = skel
-            .names
-            .iter()
-            .map(|n| {
-                let name = bvh_joint_name(n);
+        let index: Vec<usize> = (0..skel.len())
+            .map(|j| {
+                let name = rig.joint(&skel, j);
                 self.names.iter().position(|m| *m == name).unwrap_or_else(|| panic!("no node {name}"))
             })
             .collect();
@@ -187,9 +185,12 @@ fn the_posed_skeleton_is_the_motion() {
     let synth = generate_actions(&[Action::Walk, Action::Jump, Action::SitDown], 4).unwrap().joints;
     for (what, joints) in [("HumanML3D 012314", real), ("synthetic", synth)] {
         assert!(has_target_lengths(&joints), "{what}: the check needs target lengths");
-        let loaded = load(&to_glb(&joints, &GltfOptions { fps: 20.0 }).unwrap());
-        let err = loaded.max_error(&joints);
-        assert!(err < 1e-4, "{what}: posed joints are {err} m off");
+        for rig in [RigNames::T2m, RigNames::Mixamo] {
+            let mixamo = load(&to_glb(&joints, &GltfOptions { names: rig, ..GltfOptions::default() }).unwrap());
+            let err = mixamo.max_error(&joints, rig);
+            assert!(err < 1e-4, "{what}, {rig:?} names: posed joints are {err} m off");
+        }
+        let loaded = load(&to_glb(&joints, &GltfOptions::default()).unwrap());
         for (k, &t) in loaded.times.iter().enumerate() {
             assert!((f64::from(t) - k as f64 / 20.0).abs() < 1e-5);
         }
@@ -247,7 +248,7 @@ fn cli_writes_glb_from_features_and_joints_and_refuses_kit() {
         assert!(o.status.success(), "{}", stderr(&o));
         let bytes = std::fs::read(&out).unwrap();
         assert_eq!(&bytes[..4], b"glTF");
-        let err = load(&bytes).max_error(&want);
+        let err = load(&bytes).max_error(&want, RigNames::T2m);
         assert!(err < 1e-3, "{flag}: {err} m");
     }
     let kit = tmp.path().join("kit_joints.npy");
@@ -268,7 +269,7 @@ const VALIDATOR_ENV: &str = "M2DM_GLTF_VALIDATOR";
 const REQUIRE_VALIDATOR_ENV: &str = "M2DM_REQUIRE_GLTF_VALIDATOR";
 
 /// The Khronos glTF-Validator reports zero errors and zero warnings on what we write: the real clip, a synthetic
-/// one, a single frame, and what `generate` writes is the same writer.
+/// one, a single frame, the real clip with Mixamo's names (what `generate` writes is the same writer).
 #[test]
 fn the_khronos_validator_finds_no_error_and_no_warning() {
     use std::io::Write as _;
@@ -289,9 +290,13 @@ fn the_khronos_validator_finds_no_error_and_no_warning() {
     let synth = generate_actions(&[Action::WaveLeftHand, Action::Walk], 2).unwrap().joints;
     let one = Joints { positions: real.positions[..22].to_vec(), joints: 22 };
     let mut files = Vec::new();
-    for (name, joints) in [("real", &real), ("synth", &synth), ("one_frame", &one)] {
+    let mixamo = GltfOptions { names: RigNames::Mixamo, ..GltfOptions::default() };
+    let t2m = GltfOptions::default();
+    for (name, joints, options) in
+        [("real", &real, t2m), ("synth", &synth, t2m), ("one_frame", &one, t2m), ("mixamo", &real, mixamo)]
+    {
         let path = tmp.path().join(format!("{name}.glb"));
-        std::fs::write(&path, to_glb(joints, &GltfOptions::default()).unwrap()).unwrap();
+        std::fs::write(&path, to_glb(joints, &options).unwrap()).unwrap();
         files.push(path);
     }
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/validate_gltf.mjs");
@@ -299,5 +304,5 @@ fn the_khronos_validator_finds_no_error_and_no_warning() {
     let report = String::from_utf8_lossy(&o.stdout);
     eprintln!("{report}");
     assert!(o.status.success(), "the validator found problems:\n{report}{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(report.matches(": 0 errors, 0 warnings").count(), 3, "{report}");
+    assert_eq!(report.matches(": 0 errors, 0 warnings").count(), 4, "{report}");
 }

@@ -310,8 +310,7 @@ fn bvh_seeds() -> Vec<Vec<u8>> {
         "fixture",
     )
     .expect("joints");
-    let options =
-        m2dm_motion_io::export::bvh::BvhOptions { fps: 20.0, units: m2dm_motion_io::export::bvh::Units::Metres };
+    let options = m2dm_motion_io::export::bvh::BvhOptions::default();
     let ours = m2dm_motion_io::export::bvh::to_bvh_string(&short, &options).expect("bvh");
     let mocapbank = fs::read_to_string(fixtures().join("bvh/mocapbank.bvh")).expect("fixture");
     // The fixture cut to its first 30 frames, so that each input imports quickly.

@@ -13,6 +13,7 @@ use m2dm_core::features::features_from_joints;
 use m2dm_core::synth::{Action, generate_actions};
 use m2dm_core::{Joints, Skeleton, npy};
 use m2dm_motion_io::export::bvh::{BvhOptions, Units, to_bvh_string};
+use m2dm_motion_io::export::names::RigNames;
 use m2dm_motion_io::import::bvh::{Bvh, resampled_frames};
 use m2dm_motion_io::import::map::JointMap;
 use m2dm_motion_io::import::{Error, Imported, import, import_file};
@@ -94,11 +95,17 @@ fn our_own_export_imports_back_to_the_same_features() {
     let walk = generate_actions(&[Action::Walk, Action::TurnLeft, Action::Kick], 2).unwrap().joints;
     for (name, joints) in [("012314", real), ("synthetic", walk)] {
         let want = features_from_joints(&joints, &Skeleton::t2m()).unwrap();
-        for units in [Units::Metres, Units::Centimetres] {
-            let text = to_bvh_string(&joints, &BvhOptions { fps: 20.0, units }).unwrap();
+        let rigs = [
+            (Units::Metres, RigNames::T2m, "t2m"),
+            (Units::Centimetres, RigNames::T2m, "t2m"),
+            (Units::Metres, RigNames::Mixamo, "mixamo-m2dm"),
+        ];
+        for (units, names, map) in rigs {
+            let text = to_bvh_string(&joints, &BvhOptions { fps: 20.0, units, names }).unwrap();
+            assert_eq!(text.contains("mixamorig:LeftUpLeg"), names == RigNames::Mixamo);
             let bvh = Bvh::parse(&text, Path::new("export.bvh")).unwrap();
             let m = import(&bvh, None).unwrap();
-            assert_eq!(m.map, "t2m");
+            assert_eq!(m.map, map);
             assert!(m.filled_in.is_empty(), "{:?}", m.filled_in);
             check_clip(name, &m, &bvh);
             // The mapped joints are the input (the writer keeps 6 decimals of metres, 4 of cm).
@@ -116,7 +123,7 @@ fn slower_files_are_resampled_to_20_fps() {
     let joints = generate_actions(&[Action::Walk], 4).unwrap().joints;
     // The same frames, written 0.1 s apart: the import has twice as many frames less one, the even
     // ones the input's, the odd ones in between.
-    let text = to_bvh_string(&joints, &BvhOptions { fps: 10.0, units: Units::Metres }).unwrap();
+    let text = to_bvh_string(&joints, &BvhOptions { fps: 10.0, ..BvhOptions::default() }).unwrap();
     let m = import(&Bvh::parse(&text, Path::new("slow.bvh")).unwrap(), None).unwrap();
     let n = joints.frames();
     assert_eq!(m.mapped.frames(), 2 * n - 1);

@@ -11,7 +11,7 @@ use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::{DatasetKind, Joints, Skeleton, npy};
 
 use crate::cli::paths::check_distinct;
-use m2dm_motion_io::export::{bvh, gltf, render};
+use m2dm_motion_io::export::{bvh, gltf, names, render};
 use m2dm_motion_io::{arrays, import};
 
 /// Motion conversions and export.
@@ -91,6 +91,9 @@ pub enum MotionCommand {
         /// Length unit of the file.
         #[arg(long, value_enum, default_value_t = UnitsArg::M)]
         units: UnitsArg,
+        /// Joint names: t2m's (Pelvis, L_Hip, ...) or Mixamo's (mixamorig:Hips, mixamorig:LeftUpLeg, ...).
+        #[arg(long, value_enum, default_value_t = RigArg::T2m)]
+        rig: RigArg,
     },
     /// A glTF 2.0 binary (.glb) for game engines and viewers, on the t2m target skeleton (HumanML3D only).
     ///
@@ -107,6 +110,9 @@ pub enum MotionCommand {
         /// Frames per second of the motion.
         #[arg(long, default_value_t = 20.0)]
         fps: f64,
+        /// Joint names: t2m's (Pelvis, L_Hip, ...) or Mixamo's (mixamorig:Hips, mixamorig:LeftUpLeg, ...).
+        #[arg(long, value_enum, default_value_t = RigArg::T2m)]
+        rig: RigArg,
     },
     /// An animated GIF of the skeleton from a three-quarter view, with the floor and the root
     /// trajectory; the chains coloured as in HumanML3D's plots (right red, left blue, spine black).
@@ -143,6 +149,24 @@ pub struct MotionInput {
     /// `recover_from_ric`.
     #[arg(long)]
     pub features: Option<PathBuf>,
+}
+
+/// The joint names of an exported rig, on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RigArg {
+    /// t2m's names, as HumanML3D's skeleton (Pelvis, L_Hip, Spine1, ...).
+    T2m,
+    /// Mixamo's names (mixamorig:Hips, mixamorig:LeftUpLeg, ...), for Unity's humanoid setup and Mixamo tools.
+    Mixamo,
+}
+
+impl From<RigArg> for names::RigNames {
+    fn from(r: RigArg) -> names::RigNames {
+        match r {
+            RigArg::T2m => names::RigNames::T2m,
+            RigArg::Mixamo => names::RigNames::Mixamo,
+        }
+    }
 }
 
 /// BVH length unit on the command line.
@@ -235,21 +259,21 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
                 eprintln!("wrote {} ({frames} frames, 22 joints)", path.display());
             }
         }
-        MotionCommand::Bvh { input, out, fps, units } => {
+        MotionCommand::Bvh { input, out, fps, units, rig } => {
             check_distinct(&input.flags(), &[("--out", &out)])?;
             let (joints, _, source) = load_motion(&input)?;
             let units = match units {
                 UnitsArg::M => bvh::Units::Metres,
                 UnitsArg::Cm => bvh::Units::Centimetres,
             };
-            bvh::write_bvh(&out, &joints, &bvh::BvhOptions { fps, units })
+            bvh::write_bvh(&out, &joints, &bvh::BvhOptions { fps, units, names: rig.into() })
                 .with_context(|| format!("cannot export {} to {}", source.display(), out.display()))?;
             eprintln!("wrote {} ({} frames at {fps} fps, {units:?})", out.display(), joints.frames());
         }
-        MotionCommand::Gltf { input, out, fps } => {
+        MotionCommand::Gltf { input, out, fps, rig } => {
             check_distinct(&input.flags(), &[("--out", &out)])?;
             let (joints, _, source) = load_motion(&input)?;
-            gltf::write_glb(&out, &joints, &gltf::GltfOptions { fps })
+            gltf::write_glb(&out, &joints, &gltf::GltfOptions { fps, names: rig.into() })
                 .with_context(|| format!("cannot export {} to {}", source.display(), out.display()))?;
             eprintln!("wrote {} ({} frames at {fps} fps)", out.display(), joints.frames());
         }

@@ -29,7 +29,7 @@ pub enum Error {
     },
     /// No built-in map fits the file's skeleton and no map was given.
     #[error(
-        "{}: unknown skeleton, none of the built-in joint maps (t2m, cmu-poser, mocapbank) fits it. Its joints: \
+        "{}: unknown skeleton, none of the built-in joint maps (t2m, mixamo-m2dm, mixamo, cmu-poser, mocapbank) fits it. Its joints: \
          {joints}. Write a map file naming the BVH joint of each t2m joint (an end site is PARENT.end) and pass \
          it with --map MAP.toml, for example:\n{template}",
         path.display()

@@ -120,8 +120,8 @@ pub fn write_motion<B: Backend>(
     write_json(&dir.join("params.json"), params)?;
     if let Some(size) = gif_size {
         let fps = f64::from(generator.layout().fps);
-        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, units: bvh::Units::Metres })?;
-        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps })?;
+        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, ..Default::default() })?;
+        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps, ..Default::default() })?;
         let options = render::RenderOptions { fps, titles, size, ..Default::default() };
         render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
     }

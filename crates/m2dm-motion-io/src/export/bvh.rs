@@ -62,6 +62,7 @@ use std::path::Path;
 use m2dm_core::Joints;
 use m2dm_core::quat::{self, Vec3};
 
+use super::names::RigNames;
 use super::rig::{Node, Rig};
 use super::{Result, check_fps};
 
@@ -97,12 +98,14 @@ pub struct BvhOptions {
     pub fps: f64,
     /// Length unit of offsets and root positions.
     pub units: Units,
+    /// The joints' names: t2m's or Mixamo's.
+    pub names: RigNames,
 }
 
 impl Default for BvhOptions {
-    /// 20 fps (HumanML3D's rate), metres.
+    /// 20 fps (HumanML3D's rate), metres, t2m names.
     fn default() -> BvhOptions {
-        BvhOptions { fps: 20.0, units: Units::Metres }
+        BvhOptions { fps: 20.0, units: Units::Metres, names: RigNames::T2m }
     }
 }
 
@@ -218,7 +221,7 @@ fn num(s: &mut String, v: f64, decimals: usize) {
 /// are refused: KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion, a
 /// non-finite position or a frame rate that is not positive.
 pub fn to_bvh_string(joints: &Joints, options: &BvhOptions) -> Result<String> {
-    let rig = Rig::for_motion(joints, "BVH export")?;
+    let rig = Rig::for_motion(joints, "BVH export", options.names)?;
     check_fps(options.fps)?;
     let nodes = &rig.nodes;
     let scale = options.units.per_metre();

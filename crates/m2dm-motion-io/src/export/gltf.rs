@@ -26,6 +26,7 @@ use json::{Index, accessor, animation, buffer, mesh};
 use m2dm_core::Joints;
 use m2dm_core::quat::{self, Quat, Vec3};
 
+use super::names::RigNames;
 use super::rig::Rig;
 use super::{Error, Result, check_fps};
 
@@ -34,12 +35,14 @@ use super::{Error, Result, check_fps};
 pub struct GltfOptions {
     /// Frames per second of the motion (HumanML3D: 20): keyframe `i` is at `i / fps` seconds.
     pub fps: f64,
+    /// The joints' names: t2m's or Mixamo's.
+    pub names: RigNames,
 }
 
 impl Default for GltfOptions {
-    /// 20 fps, HumanML3D's rate.
+    /// 20 fps, HumanML3D's rate; t2m names.
     fn default() -> GltfOptions {
-        GltfOptions { fps: 20.0 }
+        GltfOptions { fps: 20.0, names: RigNames::T2m }
     }
 }
 
@@ -61,7 +64,7 @@ struct Joint {
 }
 
 /// The skeleton's nodes: the rig's, then a leaf per end site.
-fn joints_of(rig: &Rig) -> Vec<Joint> {
+fn joints_of(rig: &Rig, names: RigNames) -> Vec<Joint> {
     let mut out: Vec<Joint> = rig
         .nodes
         .iter()
@@ -70,7 +73,7 @@ fn joints_of(rig: &Rig) -> Vec<Joint> {
         .collect();
     for (i, n) in rig.nodes.iter().enumerate() {
         if let (Some(end), Some(j)) = (n.end_site, n.end_joint) {
-            let name = super::bvh::bvh_joint_name(rig.skeleton.names[j]);
+            let name = names.joint(&rig.skeleton, j);
             out.push(Joint { name, parent: Some(i), offset: end, rig: None });
         }
     }
@@ -212,9 +215,9 @@ fn bone_box(a: Vec3, b: Vec3) -> ([Vec3; 8], [[u16; 3]; 12]) {
 /// [`Error::Skeleton`] unless the joints have the 22 joints of the t2m skeleton; [`m2dm_core::Error::Invalid`]
 /// for an empty motion, a non-finite position or a frame rate that is not positive.
 pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
-    let rig = Rig::for_motion(joints, "glTF export")?;
+    let rig = Rig::for_motion(joints, "glTF export", options.names)?;
     check_fps(options.fps)?;
-    let nodes = joints_of(&rig);
+    let nodes = joints_of(&rig, options.names);
     let frames = joints.to_frames_f64();
     let rotations = rig.local_rotations(joints);
 
@@ -335,7 +338,10 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
         extras: Default::default(),
         inverse_bind_matrices: Some(ibm),
         joints: (0..nodes.len()).map(|k| Index::new(k as u32)).collect(),
-        name: Some("t2m".into()),
+        name: Some(match options.names {
+            RigNames::T2m => "t2m".into(),
+            RigNames::Mixamo => "mixamorig".into(),
+        }),
         skeleton: Some(Index::new(0)),
     });
     let figure_node = b.root.push(json::Node {

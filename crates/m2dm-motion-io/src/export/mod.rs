@@ -9,6 +9,7 @@ use m2dm_core::{DatasetKind, Joints, Skeleton};
 
 pub mod bvh;
 pub mod gltf;
+pub mod names;
 pub mod render;
 mod rig;
 

@@ -16,7 +16,7 @@
 use m2dm_core::quat::{self, Quat, Vec3};
 use m2dm_core::{Joints, Skeleton};
 
-use super::bvh::bvh_joint_name;
+use super::names::RigNames;
 use super::{Error, Result, check_motion};
 
 /// The hierarchy of the t2m target skeleton and a motion's local rotations on it.
@@ -29,13 +29,13 @@ pub(crate) struct Rig {
 }
 
 impl Rig {
-    /// The rig of a t2m motion, for `exporter` ("BVH export") to name in errors.
+    /// The rig of a t2m motion with joints called by `names`, for `exporter` ("BVH export") to name in errors.
     ///
     /// # Errors
     /// [`Error::Skeleton`] unless the joints have the 22 joints of the t2m skeleton (KIT-ML motions are refused:
     /// KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion or a non-finite
     /// position.
-    pub(crate) fn for_motion(joints: &Joints, exporter: &'static str) -> Result<Rig> {
+    pub(crate) fn for_motion(joints: &Joints, exporter: &'static str, names: RigNames) -> Result<Rig> {
         let skeleton = Skeleton::t2m();
         if joints.joints != skeleton.len() {
             return Err(Error::Skeleton {
@@ -52,7 +52,7 @@ impl Rig {
         check_motion(joints)?;
         let offsets =
             skeleton.target_offsets().ok_or_else(|| Error::invalid("t2m skeleton", "has no target offsets"))?;
-        let nodes = plan(&skeleton, &offsets);
+        let nodes = plan(&skeleton, &offsets, names);
         Ok(Rig { skeleton, nodes })
     }
 
@@ -98,19 +98,20 @@ pub(crate) struct Node {
 }
 
 /// The BVH hierarchy of a skeleton with target offsets, in file (depth-first) order.
-pub(crate) fn plan(skel: &Skeleton, offsets: &[Vec3]) -> Vec<Node> {
+pub(crate) fn plan(skel: &Skeleton, offsets: &[Vec3], names: RigNames) -> Vec<Node> {
     let children: Vec<Vec<usize>> =
         (0..skel.len()).map(|j| (0..skel.len()).filter(|&c| skel.parents[c] == Some(j)).collect()).collect();
     // The child that continues `j`'s own chain (spine3 → neck), as opposed to chains that start at `j`.
     let continues = |j: usize, c: usize| skel.chains.iter().any(|ch| ch.windows(2).skip(1).any(|w| w == [j, c]));
     let mut nodes = Vec::new();
-    add_joint(skel, offsets, &children, &continues, 0, None, [0.0; 3], &mut nodes);
+    add_joint(skel, names, offsets, &children, &continues, 0, None, [0.0; 3], &mut nodes);
     nodes
 }
 
 #[allow(clippy::too_many_arguments)]
 fn add_joint(
     skel: &Skeleton,
+    names: RigNames,
     offsets: &[Vec3],
     children: &[Vec<usize>],
     continues: &dyn Fn(usize, usize) -> bool,
@@ -127,12 +128,12 @@ fn add_joint(
     };
     let rot = main.map_or(Rot::Heading, Rot::Bone);
     let me = nodes.len();
-    nodes.push(Node { name: bvh_joint_name(skel.names[j]), parent, offset, rot, end_site: None, end_joint: None });
+    nodes.push(Node { name: names.joint(skel, j), parent, offset, rot, end_site: None, end_joint: None });
     for &c in kids {
         let holder = if Some(c) == main {
             me
         } else {
-            let name = format!("{}_{}", bvh_joint_name(skel.names[j]), bvh_joint_name(skel.names[c]));
+            let name = names.helper(skel, j, c);
             nodes.push(Node {
                 name,
                 parent: Some(me),
@@ -147,7 +148,7 @@ fn add_joint(
             nodes[holder].end_site = Some(offsets[c]);
             nodes[holder].end_joint = Some(c);
         } else {
-            add_joint(skel, offsets, children, continues, c, Some(holder), offsets[c], nodes);
+            add_joint(skel, names, offsets, children, continues, c, Some(holder), offsets[c], nodes);
         }
     }
 }
@@ -203,7 +204,7 @@ mod tests {
     #[test]
     fn hierarchy_has_helpers_only_at_the_branches() {
         let skel = Skeleton::t2m();
-        let nodes = plan(&skel, &skel.target_offsets().unwrap());
+        let nodes = plan(&skel, &skel.target_offsets().unwrap(), RigNames::T2m);
         let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
         let zero: Vec<&str> = nodes.iter().filter(|n| n.offset == [0.0; 3]).map(|n| n.name.as_str()).collect();
         assert_eq!(
@@ -233,7 +234,7 @@ mod tests {
         q[13] = quat::from_axis_angle([0.0, 1.0, 0.0], 0.2);
         q[17] = quat::from_axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI);
         let frame = m2dm_core::kinematics::forward_kinematics(&skel, &[q], &[[0.3, 0.95, -1.0]], &offsets).remove(0);
-        let nodes = plan(&skel, &offsets);
+        let nodes = plan(&skel, &offsets, RigNames::T2m);
         let local = local_rotations(&skel, &nodes, &frame, heading(&skel, &frame).unwrap());
         let mut global = vec![quat::IDENTITY; nodes.len()];
         let mut pos = vec![frame[0]; nodes.len()];

@@ -7,6 +7,11 @@
 //!   named after [`Skeleton::names`] (`Pelvis`, `L_Hip`, ...), the leaves as end sites
 //!   (`L_Ankle.end` is `L_Foot`, `Neck.end` is `Head`, `L_Elbow.end` is `L_Wrist`), the zero-offset
 //!   branch joints (`Pelvis_L_Hip`, ...) unused.
+//! - `mixamo-m2dm` — the same skeleton under Mixamo's names, as `m2dm motion bvh --rig mixamo` writes it
+//!   ([`crate::export::names`]: `mixamorig:Hips`, `mixamorig:LeftUpLeg`, ..., the leaves as end sites).
+//! - `mixamo` — Mixamo's rig (`mixamorig:Hips`, `mixamorig:Spine`/`Spine1`/`Spine2`, `mixamorig:LeftUpLeg`,
+//!   `LeftLeg`, `LeftFoot`, `LeftToeBase`, `LeftShoulder`, `LeftArm`, `LeftForeArm`, `LeftHand`, `Neck`,
+//!   `Head`; the fingers and the head-top end unused).
 //! - `cmu-poser` — the Poser/DAZ skeleton of cgspeed's CMU conversions (`hip`, `abdomen`, `chest`,
 //!   `neck`, `head`, `rCollar`, `rShldr`, `rForeArm`, `rHand`, `rThigh`, `rShin`, `rFoot`, toes at
 //!   `rFoot.end`; `rButtock` and the fingers unused).
@@ -60,6 +65,7 @@ use serde::Deserialize;
 use super::bvh::{Bvh, Pose};
 use super::{Error, Result};
 use crate::export::bvh::bvh_joint_name;
+use crate::export::names::MIXAMO;
 
 /// Forward length of a filled-in toe, metres, in the ankle's rest frame.
 pub const TOE_FORWARD: f64 = 0.13;
@@ -205,7 +211,7 @@ impl Axis {
 /// A joint map: BVH joint names for t2m joints, and the file's units and axes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct JointMap {
-    /// A name for messages (`t2m`, `cmu-poser`, `mocapbank`, or the map file's).
+    /// A name for messages (`t2m`, `mixamo-m2dm`, `mixamo`, `cmu-poser`, `mocapbank`, or the map file's).
     pub name: String,
     /// The BVH joint of each t2m joint (index as in [`Skeleton::t2m`]); `None` is filled in.
     pub joints: Vec<Option<String>>,
@@ -238,22 +244,37 @@ const Y_UP: Axis = Axis { index: 1, sign: 1.0 };
 const Z_FORWARD: Axis = Axis { index: 2, sign: 1.0 };
 
 impl JointMap {
-    fn builtin(name: &str, pairs: &[(&str, &str)]) -> JointMap {
+    fn builtin<'a>(name: &str, pairs: impl IntoIterator<Item = (&'a str, String)>) -> JointMap {
         let mut joints = vec![None; Skeleton::t2m().len()];
         for (t2m, bvh) in pairs {
             if let Some(i) = t2m_index(t2m) {
-                joints[i] = Some((*bvh).to_owned());
+                joints[i] = Some(bvh);
             }
         }
         JointMap { name: name.to_owned(), joints, units: None, up: Y_UP, forward: Z_FORWARD }
     }
 
-    /// The built-in maps, in the order they are tried: `t2m`, `cmu-poser`, `mocapbank`.
+    /// The built-in maps, in the order they are tried: `t2m`, `mixamo-m2dm`, `mixamo`, `cmu-poser`, `mocapbank`.
+    ///
+    /// `mixamo` reads Mixamo's rig (`mixamorig:Hips`, ..., toes, head and hands as joints); `mixamo-m2dm` the
+    /// BVH that `m2dm motion bvh --rig mixamo` writes, whose toes, head and wrists are end sites as in the t2m
+    /// export.
     pub fn builtins() -> Vec<JointMap> {
+        // Ours names a leaf as the end site of its parent, as the t2m map does.
+        let ours = T2M.iter().map(|(t, bvh)| {
+            let renamed = match bvh.strip_suffix(".end") {
+                Some(parent) => t2m_index(parent).map(|p| format!("{}.end", MIXAMO[p])),
+                None => t2m_index(t).map(|j| MIXAMO[j].to_owned()),
+            };
+            (*t, renamed.unwrap_or_default())
+        });
+        let mixamo = Skeleton::t2m().names.iter().zip(MIXAMO).map(|(t, m)| (*t, m.to_owned())).collect::<Vec<_>>();
         vec![
-            JointMap::builtin("t2m", T2M),
-            JointMap::builtin("cmu-poser", CMU_POSER),
-            JointMap::builtin("mocapbank", MOCAPBANK),
+            JointMap::builtin("t2m", T2M.iter().map(|(t, b)| (*t, (*b).to_owned()))),
+            JointMap::builtin("mixamo-m2dm", ours),
+            JointMap::builtin("mixamo", mixamo),
+            JointMap::builtin("cmu-poser", CMU_POSER.iter().map(|(t, b)| (*t, (*b).to_owned()))),
+            JointMap::builtin("mocapbank", MOCAPBANK.iter().map(|(t, b)| (*t, (*b).to_owned()))),
         ]
     }
 
