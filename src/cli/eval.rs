@@ -65,7 +65,7 @@ pub struct EvalArgs {
     /// each drawn caption and scored against the caption itself. Every drawn caption needs one.
     #[arg(long, value_name = "FILE")]
     pub paraphrases: Option<PathBuf>,
-    /// Lengths of the generated rows and MModality: `free` (the model ends each motion with [PAD], M2DM's setting
+    /// Lengths of the generated rows and MModality: `free` (the model ends each motion with `[PAD]`, M2DM's setting
     /// in the paper) or `gt` (the test motion's length, as MDM and MotionDiffuse are evaluated). Composed rows use
     /// the test motions' lengths either way.
     #[arg(long, value_enum, default_value = "free")]

@@ -3,7 +3,7 @@
 //! # What the file holds
 //!
 //! - **The target skeleton.** Offsets are the t2m target skeleton's
-//!   ([`Skeleton::target_offsets`]): HumanML3D's rest directions scaled by its bone lengths. Every
+//!   ([`Skeleton::target_offsets`](m2dm_core::Skeleton::target_offsets)): HumanML3D's rest directions scaled by its bone lengths. Every
 //!   frame is posed on that one skeleton, so input joints whose bone lengths differ from the target
 //!   (noisy or generated motion) come back with the target's bone lengths and their own bone
 //!   directions; input with exact target lengths (every HumanML3D clip, the synthetic dataset)
@@ -22,7 +22,7 @@
 //!
 //! # Hierarchy
 //!
-//! Joints are named after [`Skeleton::names`] (`Pelvis`, `L_Hip`, `R_Knee`, `Spine3`, `L_Elbow`,
+//! Joints are named after [`Skeleton::names`](m2dm_core::Skeleton::names) (`Pelvis`, `L_Hip`, `R_Knee`, `Spine3`, `L_Elbow`,
 //! ...). The leaves (toes `L_Foot`/`R_Foot`, `Head`, wrists) are `End Site`s of their parents.
 //!
 //! HumanML3D's rotation "of a joint" `q[c]` turns the bone from the joint's parent to the joint
@@ -217,7 +217,7 @@ fn num(s: &mut String, v: f64, decimals: usize) {
 /// The BVH text of a t2m motion (see the [module documentation](self) for the conventions).
 ///
 /// # Errors
-/// [`Error::Skeleton`] unless the joints have the 22 joints of the t2m skeleton (KIT-ML motions
+/// [`Error::Skeleton`](crate::Error::Skeleton) unless the joints have the 22 joints of the t2m skeleton (KIT-ML motions
 /// are refused: KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion, a
 /// non-finite position or a frame rate that is not positive.
 pub fn to_bvh_string(joints: &Joints, options: &BvhOptions) -> Result<String> {

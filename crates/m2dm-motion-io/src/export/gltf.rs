@@ -2,7 +2,7 @@
 //!
 //! # What the file holds
 //!
-//! - **A skeleton of nodes**: the [`rig`](super::rig) that the BVH export writes (the t2m target skeleton with
+//! - **A skeleton of nodes**: the hierarchy that the [BVH export](super::bvh) writes (the t2m target skeleton with
 //!   a zero-offset helper node for each bone that leaves a branch, `Pelvis_L_Hip`, `Spine3_L_Collar`, ...), and
 //!   the five leaves (`L_Foot`, `R_Foot`, `Head`, `L_Wrist`, `R_Wrist`) as nodes of their own, so that every one of
 //!   the 22 t2m joints is a node named after it. The rest pose is the target skeleton's, every rotation the

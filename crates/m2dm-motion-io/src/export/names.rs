@@ -3,7 +3,7 @@
 //! humanoid avatar setup and Blender's Mixamo workflows map the skeleton without hand edits. The skeleton, its
 //! rest pose (a T-pose, arms along ±X, facing +Z, as Mixamo's) and the motion are the same under both names.
 //!
-//! The zero-offset helper nodes at the two branches (see [`rig`](super::rig)) are named `PARENT_CHILD` from the
+//! The zero-offset helper nodes at the two branches (see the [BVH export](super::bvh)) are named `PARENT_CHILD` from the
 //! two joints' names without a prefix repeated (`Pelvis_L_Hip`, `mixamorig:Hips_LeftUpLeg`); Unity and Blender
 //! accept such in-between nodes.
 
