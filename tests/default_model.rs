@@ -29,6 +29,14 @@ fn the_shipped_model_generates_a_motion_of_the_requested_length() {
     assert!(params["model"].as_str().unwrap().ends_with("models/default"), "{}", params["model"]);
     assert_eq!(params["schedule"], "per-code", "the shipped model is the demo's static-priority run");
 
+    // Mixamo's joint names on request, in the BVH and the GLB.
+    let mixamo = tmp.path().join("mixamo");
+    let o = generate(&["--text", "a person jumps", "--steps", "5", "--rig", "mixamo", "--out", s(&mixamo)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read_to_string(mixamo.join("motion.bvh")).unwrap().contains("ROOT mixamorig:Hips"));
+    let glb = std::fs::read(mixamo.join("motion.glb")).unwrap();
+    assert!(String::from_utf8_lossy(&glb).contains("\"name\":\"mixamorig:LeftUpLeg\""), "no Mixamo node in the GLB");
+
     // A free length is the model's choice, within the 196-frame window.
     let free = tmp.path().join("free");
     let o = generate(&["--text", "a person waves his right hand", "--steps", "10", "--no-render", "--out", s(&free)]);

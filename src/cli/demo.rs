@@ -35,6 +35,7 @@ use m2dm_pipeline::protocol::{evaluate, table};
 
 use crate::backend::{self, Backend};
 use crate::cli::generate::{GenerateArgs, write_samples};
+use crate::cli::motion::RigArg;
 use crate::cli::output::OutputArgs;
 use crate::cli::priority::{NormaliseArg, StaticArgs, StaticMeasure, static_priority_file};
 use crate::cli::sampling::SamplingArgs;
@@ -360,7 +361,13 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
             seed: plan.seed + i as u64,
             count: 1,
             // The demo's own folder (checked by `prepare`): its samples are replaced.
-            output: OutputArgs { out: samples.join(slug(prompt)), no_render: false, gif_size: 480, force: true },
+            output: OutputArgs {
+                out: samples.join(slug(prompt)),
+                no_render: false,
+                gif_size: 480,
+                rig: RigArg::T2m,
+                force: true,
+            },
         };
         write_samples(&generator, &args).with_context(|| format!("demo stage 7 (generating {prompt:?})"))?;
     }

@@ -8,6 +8,7 @@ use m2dm_pipeline::{Generator, Motion, SampleConfig, folder};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
+use crate::cli::motion::RigArg;
 
 /// The output flags of `generate` and `compose`.
 #[derive(Debug, Args)]
@@ -21,6 +22,9 @@ pub struct OutputArgs {
     /// Width and height of motion.gif, pixels.
     #[arg(long, default_value_t = 480)]
     pub gif_size: u32,
+    /// Joint names of motion.bvh and motion.glb: t2m's (Pelvis, L_Hip, ...) or Mixamo's (mixamorig:Hips, ...).
+    #[arg(long, value_enum, default_value_t = RigArg::T2m)]
+    pub rig: RigArg,
     /// Write into --out even when it holds files that are not an earlier generation output (files of the same
     /// names are replaced).
     #[arg(long)]
@@ -42,8 +46,8 @@ impl OutputArgs {
         titles: Vec<(usize, String)>,
         dir: &Path,
     ) -> anyhow::Result<()> {
-        let gif_size = (!self.no_render).then_some(self.gif_size);
-        Ok(folder::write_motion(generator, motion, params, titles, dir, gif_size)?)
+        let exports = (!self.no_render).then_some(folder::Exports { gif_size: self.gif_size, rig: self.rig.into() });
+        Ok(folder::write_motion(generator, motion, params, titles, dir, exports)?)
     }
 }
 

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use burn::tensor::backend::Backend;
 use m2dm_core::{Features, npy};
+use m2dm_motion_io::export::names::RigNames;
 use m2dm_motion_io::export::{bvh, gltf, render};
 use serde::Serialize;
 
@@ -90,9 +91,18 @@ pub fn check_output_dir(out: &Path, force: bool, command: &str) -> Result<()> {
     Ok(())
 }
 
+/// The animation files of a generation folder: `motion.bvh`, `motion.glb` (their joints named by `rig`) and a
+/// `motion.gif` of `gif_size` pixels a side.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Exports {
+    /// Width and height of the GIF, pixels.
+    pub gif_size: u32,
+    /// The joint names of the BVH and the GLB.
+    pub rig: RigNames,
+}
+
 /// Writes one motion's files into `dir` (created if missing): features, joints, tokens and `params`, and with
-/// `gif_size` the BVH, the glTF binary and a GIF of that many pixels a side, captioned with `titles` (`(first
-/// frame, caption)`).
+/// `exports` the BVH, the glTF binary and a GIF captioned with `titles` (`(first frame, caption)`).
 ///
 /// # Errors
 /// A file that cannot be written, captions out of order.
@@ -102,7 +112,7 @@ pub fn write_motion<B: Backend>(
     params: &impl Serialize,
     titles: Vec<(usize, String)>,
     dir: &Path,
-    gif_size: Option<u32>,
+    exports: Option<Exports>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|source| m2dm_core::Error::Write { path: dir.to_path_buf(), source })?;
     let Motion { sampled, features, joints } = motion;
@@ -118,11 +128,11 @@ pub fn write_motion<B: Backend>(
     };
     write_json(&dir.join("tokens.json"), &tokens)?;
     write_json(&dir.join("params.json"), params)?;
-    if let Some(size) = gif_size {
+    if let Some(Exports { gif_size, rig }) = exports {
         let fps = f64::from(generator.layout().fps);
-        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, ..Default::default() })?;
-        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps, ..Default::default() })?;
-        let options = render::RenderOptions { fps, titles, size, ..Default::default() };
+        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, names: rig, ..Default::default() })?;
+        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps, names: rig })?;
+        let options = render::RenderOptions { fps, titles, size: gif_size, ..Default::default() };
         render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
     }
     Ok(())
