@@ -114,6 +114,29 @@ pub enum MotionCommand {
         #[arg(long, value_enum, default_value_t = RigArg::T2m)]
         rig: RigArg,
     },
+    /// The motion on your own skeleton: the hierarchy, offsets and rest pose of a BVH file receive it (BVH out).
+    ///
+    /// The joints are matched with the joint map `from-bvh` uses (a built-in one chosen from the names, or
+    /// `--map MAP.toml`). Mapped bones point along the motion's bones; joints the map leaves out keep their rest
+    /// rotation. The root follows the pelvis scaled by the ratio of the two skeletons' leg lengths, so planted
+    /// feet stay planted. The output has the target file's joints, channels, units and axes.
+    Retarget {
+        /// The motion (HumanML3D).
+        #[command(flatten)]
+        input: MotionInput,
+        /// The BVH file whose skeleton receives the motion (its own motion is not used).
+        #[arg(long)]
+        to: PathBuf,
+        /// A joint map file (TOML) for skeletons without a built-in map.
+        #[arg(long)]
+        map: Option<PathBuf>,
+        /// Output `.bvh` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames per second of the motion.
+        #[arg(long, default_value_t = 20.0)]
+        fps: f64,
+    },
     /// An animated GIF of the skeleton from a three-quarter view, with the floor and the root
     /// trajectory; the chains coloured as in HumanML3D's plots (right red, left blue, spine black).
     Render {
@@ -229,6 +252,33 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             let a = f.into_array();
             npy::write_f32(&out, &a.shape, &a.data)?;
             eprintln!("wrote {} ({frames} frames, {} dims)", out.display(), a.shape[1]);
+        }
+        MotionCommand::Retarget { input, to, map, out, fps } => {
+            let mut inputs = input.flags();
+            inputs.push(("--to", to.as_path()));
+            inputs.extend(map.as_deref().map(|p| ("--map", p)));
+            check_distinct(&inputs, &[("--out", &out)])?;
+            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")) {
+                anyhow::bail!("--out {}: retarget writes a BVH file (.bvh)", out.display());
+            }
+            let (joints, _, source) = load_motion(&input)?;
+            let target = import::bvh::Bvh::read(&to)?;
+            let map = match map.as_deref() {
+                Some(path) => import::map::JointMap::read(path)?,
+                None => import::map::JointMap::detect(&target)?,
+            };
+            let r = m2dm_motion_io::retarget::retarget(&joints, &target, &map, fps)
+                .with_context(|| format!("cannot retarget {} onto {}", source.display(), to.display()))?;
+            m2dm_core::npy::write_atomic(&out, m2dm_motion_io::retarget::bvh_text(&r.bvh).as_bytes())?;
+            eprintln!(
+                "wrote {} ({} frames on the {} joints of {}, joint map {}, scale {:.3})",
+                out.display(),
+                joints.frames(),
+                target.joints.iter().filter(|j| !j.end_site).count(),
+                to.display(),
+                r.map,
+                r.scale
+            );
         }
         MotionCommand::FromBvh { bvh, out, joints_out, map } => {
             let mut outputs = vec![("--out", out.as_path())];

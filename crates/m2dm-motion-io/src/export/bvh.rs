@@ -168,7 +168,7 @@ fn unwrap_near(a: f64, near: f64) -> f64 {
 /// returned, each angle unwrapped towards `prev`; without `prev`, the one with β in [−90°, 90°]
 /// and the others in (−180°, 180°]. At gimbal lock (β = ±90°) only a sum or difference of α and
 /// γ is defined, and γ keeps its previous value.
-pub(crate) fn euler(m: [[f64; 3]; 3], order: [usize; 3], prev: Option<[f64; 3]>) -> [f64; 3] {
+pub fn euler(m: [[f64; 3]; 3], order: [usize; 3], prev: Option<[f64; 3]>) -> [f64; 3] {
     use std::f64::consts::PI;
     let [i, j, k] = order;
     // +1 for a cyclic order (XYZ, YZX, ZXY), −1 otherwise.
