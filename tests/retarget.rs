@@ -145,3 +145,26 @@ fn cli_retargets_onto_a_bvh_and_names_bad_input() {
     ]);
     assert!(!o.status.success() && stderr(&o).contains("none.bvh"), "{}", stderr(&o));
 }
+
+/// The GLB of a retargeted motion poses (by the glTF spec, through gltf-rs) where the BVH does: every joint of
+/// the target, in metres with Y up, at every frame.
+#[test]
+fn the_retargeted_glb_poses_as_the_retargeted_bvh() {
+    let target = Bvh::read(&mocapbank()).unwrap();
+    let map = JointMap::detect(&target).unwrap();
+    let joints = generate_actions(&[Action::Walk, Action::Jump], 5).unwrap().joints;
+    let r = retarget(&joints, &target, &map, 20.0).unwrap();
+    let loaded = common::gltf_pose::load(&m2dm_motion_io::retarget::to_glb(&r).unwrap());
+    assert_eq!(loaded.times.len(), joints.frames());
+    let mut worst = 0.0f64;
+    for t in 0..r.bvh.frames() {
+        let bvh_pose = r.bvh.pose(t);
+        let glb_pose = loaded.pose(t);
+        for (j, joint) in r.bvh.joints.iter().enumerate().filter(|(_, j)| !j.end_site) {
+            let node = loaded.names.iter().position(|n| *n == joint.name).unwrap();
+            let want = r.conversion.position(bvh_pose.positions[j]);
+            worst = worst.max(quat::norm(quat::sub(glb_pose[node].0, want)));
+        }
+    }
+    assert!(worst < 1e-4, "the GLB's joints are {worst} m off the BVH's");
+}

@@ -114,7 +114,8 @@ pub enum MotionCommand {
         #[arg(long, value_enum, default_value_t = RigArg::T2m)]
         rig: RigArg,
     },
-    /// The motion on your own skeleton: the hierarchy, offsets and rest pose of a BVH file receive it (BVH out).
+    /// The motion on your own skeleton: the hierarchy, offsets and rest pose of a BVH file receive it (BVH or GLB
+    /// out).
     ///
     /// The joints are matched with the joint map `from-bvh` uses (a built-in one chosen from the names, or
     /// `--map MAP.toml`). Mapped bones point along the motion's bones; joints the map leaves out keep their rest
@@ -130,7 +131,7 @@ pub enum MotionCommand {
         /// A joint map file (TOML) for skeletons without a built-in map.
         #[arg(long)]
         map: Option<PathBuf>,
-        /// Output `.bvh` file.
+        /// Output `.bvh` file (the target's units, axes and channels) or `.glb` (metres, Y up).
         #[arg(long)]
         out: PathBuf,
         /// Frames per second of the motion.
@@ -258,9 +259,12 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             inputs.push(("--to", to.as_path()));
             inputs.extend(map.as_deref().map(|p| ("--map", p)));
             check_distinct(&inputs, &[("--out", &out)])?;
-            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")) {
-                anyhow::bail!("--out {}: retarget writes a BVH file (.bvh)", out.display());
-            }
+            let ext = out.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+            let glb = match ext.as_deref() {
+                Some("bvh") => false,
+                Some("glb") => true,
+                _ => anyhow::bail!("--out {}: retarget writes a BVH (.bvh) or a glTF binary (.glb)", out.display()),
+            };
             let (joints, _, source) = load_motion(&input)?;
             let target = import::bvh::Bvh::read(&to)?;
             let map = match map.as_deref() {
@@ -269,7 +273,12 @@ pub fn run(cmd: MotionCommand) -> anyhow::Result<ExitCode> {
             };
             let r = m2dm_motion_io::retarget::retarget(&joints, &target, &map, fps)
                 .with_context(|| format!("cannot retarget {} onto {}", source.display(), to.display()))?;
-            m2dm_core::npy::write_atomic(&out, m2dm_motion_io::retarget::bvh_text(&r.bvh).as_bytes())?;
+            let bytes = if glb {
+                m2dm_motion_io::retarget::to_glb(&r)?
+            } else {
+                m2dm_motion_io::retarget::bvh_text(&r.bvh).into_bytes()
+            };
+            m2dm_core::npy::write_atomic(&out, &bytes)?;
             eprintln!(
                 "wrote {} ({} frames on the {} joints of {}, joint map {}, scale {:.3})",
                 out.display(),

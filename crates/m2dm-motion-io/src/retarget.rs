@@ -77,6 +77,8 @@ pub struct Retargeted {
     pub scale: f64,
     /// The map used.
     pub map: String,
+    /// The target file's units and axes, to metres with Y up.
+    pub conversion: Conversion,
 }
 
 /// The shortest rotation taking `u` to `d` (both non-zero), also when they are opposite.
@@ -341,7 +343,43 @@ pub fn retarget(joints: &Joints, target: &Bvh, map: &JointMap, fps: f64) -> Resu
         channels: target.channels,
         values,
     };
-    Ok(Retargeted { bvh, scale, map: map.name.clone() })
+    Ok(Retargeted { bvh, scale, map: map.name.clone(), conversion })
+}
+
+/// The `.glb` of a retargeted motion: the target's skeleton (its joints as nodes, end sites as leaf nodes named
+/// `PARENT_end`) in metres with Y up, its skin, the motion as one animation, and the stick figure, as
+/// [`export::gltf`](crate::export::gltf) writes the t2m skeleton. Only the root's position channels move it.
+///
+/// # Errors
+/// [`m2dm_core::Error::Invalid`] for a motion without frames.
+pub fn to_glb(r: &Retargeted) -> Result<Vec<u8>> {
+    use crate::export::gltf::{Animated, Joint, encode};
+    let (bvh, c) = (&r.bvh, &r.conversion);
+    let metric = |v: Vec3| quat::scale(c.rotate(v), c.scale);
+    // A rotation in the file's axes, in metric axes: the same angle about the rotated axis.
+    let turn = |q: Quat| {
+        let v = c.rotate([q[1], q[2], q[3]]);
+        [q[0], v[0], v[1], v[2]]
+    };
+    let nodes: Vec<Joint> = bvh
+        .joints
+        .iter()
+        .map(|j| Joint {
+            name: if j.end_site { j.name.replace(".end", "_end") } else { j.name.clone() },
+            parent: j.parent,
+            offset: metric(j.offset),
+            rig: None,
+        })
+        .collect();
+    let mut rotations = Vec::with_capacity(bvh.frames());
+    let mut root = Vec::with_capacity(bvh.frames());
+    for t in 0..bvh.frames() {
+        let (local, translations) = bvh.local(t);
+        rotations.push(bvh.joints.iter().zip(local).map(|(j, q)| (!j.end_site).then(|| turn(q))).collect());
+        root.push(metric(translations[0]));
+    }
+    let fps = 1.0 / bvh.frame_time;
+    encode(&Animated { nodes, rotations, root, skin: "retargeted".into() }, fps)
 }
 
 /// The BVH text of a hierarchy with its frames (a [`Bvh`] as parsed or retargeted): joints, offsets, channels

@@ -55,12 +55,12 @@ const VEC4: (accessor::Type, usize) = (accessor::Type::Vec4, 4);
 const BONE_HALF_WIDTH: f64 = 0.02;
 
 /// A node of the written skeleton: a rig node, or a leaf at a rig node's end site.
-struct Joint {
-    name: String,
-    parent: Option<usize>,
-    offset: Vec3,
+pub(crate) struct Joint {
+    pub(crate) name: String,
+    pub(crate) parent: Option<usize>,
+    pub(crate) offset: Vec3,
     /// The rig node whose rotations it takes (`None` for a leaf, which does not turn).
-    rig: Option<usize>,
+    pub(crate) rig: Option<usize>,
 }
 
 /// The skeleton's nodes: the rig's, then a leaf per end site.
@@ -218,15 +218,40 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
     let rig = Rig::for_motion(joints, "glTF export", options.names)?;
     check_fps(options.fps)?;
     let nodes = joints_of(&rig, options.names);
-    let frames = joints.to_frames_f64();
-    let rotations = rig.local_rotations(joints);
+    let rig_rotations = rig.local_rotations(joints);
+    let rotations: Vec<Vec<Option<Quat>>> =
+        rig_rotations.iter().map(|frame| nodes.iter().map(|n| n.rig.map(|r| frame[r])).collect()).collect();
+    let root: Vec<Vec3> = joints.to_frames_f64().iter().map(|f| f[0]).collect();
+    let skin = match options.names {
+        RigNames::T2m => "t2m",
+        RigNames::Mixamo => "mixamorig",
+    };
+    encode(&Animated { nodes, rotations, root, skin: skin.into() }, options.fps)
+}
+
+/// A skeleton and its motion, ready to encode: nodes (parents first), each frame's local rotation of every
+/// node that turns, the root's path (metres, Y up), and the skin's name.
+pub(crate) struct Animated {
+    pub(crate) nodes: Vec<Joint>,
+    pub(crate) rotations: Vec<Vec<Option<Quat>>>,
+    pub(crate) root: Vec<Vec3>,
+    pub(crate) skin: String,
+}
+
+/// The `.glb` of an animated skeleton (see the [module documentation](self)).
+pub(crate) fn encode(animated: &Animated, fps: f64) -> Result<Vec<u8>> {
+    check_fps(fps)?;
+    let Animated { nodes, rotations, root, skin: skin_name } = animated;
+    if root.is_empty() || nodes.is_empty() {
+        return Err(Error::invalid("motion", "has no frames"));
+    }
 
     // Rest (bind) pose: the root at the first frame's position, every rotation the identity, so a node's rest
     // position is the root's plus the offsets above it (parents come first in the list). The nodes' own
     // transforms are this pose, and the inverse bind matrices undo it.
     let mut rest: Vec<Vec3> = Vec::with_capacity(nodes.len());
-    for n in &nodes {
-        rest.push(n.parent.map_or(frames[0][0], |p| quat::add(rest[p], n.offset)));
+    for n in nodes {
+        rest.push(n.parent.map_or(root[0], |p| quat::add(rest[p], n.offset)));
     }
 
     let mut b = Builder { root: json::Root::default(), bin: Vec::new() };
@@ -246,7 +271,7 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
         (!c.is_empty()).then_some(c)
     };
     for (i, n) in nodes.iter().enumerate() {
-        let t = if n.parent.is_none() { frames[0][0] } else { n.offset };
+        let t = if n.parent.is_none() { root[0] } else { n.offset };
         b.root.push(json::Node {
             camera: None,
             children: children(i),
@@ -338,10 +363,7 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
         extras: Default::default(),
         inverse_bind_matrices: Some(ibm),
         joints: (0..nodes.len()).map(|k| Index::new(k as u32)).collect(),
-        name: Some(match options.names {
-            RigNames::T2m => "t2m".into(),
-            RigNames::Mixamo => "mixamorig".into(),
-        }),
+        name: Some(skin_name.clone()),
         skeleton: Some(Index::new(0)),
     });
     let figure_node = b.root.push(json::Node {
@@ -360,7 +382,7 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
     });
 
     // The animation: one time input, the root's translation, every turning node's rotation.
-    let times: Vec<f32> = (0..frames.len()).map(|i| (i as f64 / options.fps) as f32).collect();
+    let times: Vec<f32> = (0..root.len()).map(|i| (i as f64 / fps) as f32).collect();
     let input = b.floats(&times, (accessor::Type::Scalar, 1), true, None, "times");
     let mut samplers = Vec::new();
     let mut channels = Vec::new();
@@ -384,12 +406,15 @@ pub fn to_glb(joints: &Joints, options: &GltfOptions) -> Result<Vec<u8>> {
             extras: Default::default(),
         });
     };
-    let root_path: Vec<f32> = frames.iter().flat_map(|f| f[0].map(|x| x as f32)).collect();
+    let root_path: Vec<f32> = root.iter().flat_map(|p| p.map(|x| x as f32)).collect();
     let translation = b.floats(&root_path, VEC3, false, None, "translation Pelvis");
     channel(0, animation::Property::Translation, translation);
     for (i, n) in nodes.iter().enumerate() {
-        let Some(r) = n.rig else { continue };
-        let values: Vec<f32> = rotations.iter().flat_map(|frame| gltf_quat(frame[r])).collect();
+        if rotations[0][i].is_none() {
+            continue;
+        }
+        let values: Vec<f32> =
+            rotations.iter().flat_map(|frame| gltf_quat(frame[i].unwrap_or(quat::IDENTITY))).collect();
         let output = b.floats(&values, VEC4, false, None, &format!("rotation {}", n.name));
         channel(i, animation::Property::Rotation, output);
     }
