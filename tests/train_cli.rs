@@ -249,5 +249,6 @@ fn the_paper_preset_starts_with_distinct_codes() {
     let values: Vec<f32> = vq.model.codebook().into_data().iter::<f32>().collect();
     let distinct: std::collections::HashSet<Vec<u32>> =
         values.chunks(d).map(|r| r.iter().map(|v| v.to_bits()).collect()).collect();
+    eprintln!("{} of {k} codes distinct after one step", distinct.len());
     assert!(distinct.len() * 100 >= 99 * k, "{} of {k} codes distinct after one step", distinct.len());
 }
