@@ -36,15 +36,15 @@ pub fn uniform_skeleton(skel: &Skeleton, frames: &[Vec<Vec3>], target: &[Vec3]) 
     forward_kinematics(skel, &rotations, &root, target)
 }
 
-/// Contacts of two foot joints per frame transition: 1 where the squared displacement is below
-/// `threshold`.
-fn foot_contacts(frames: &[Vec<Vec3>], feet: [usize; 2], threshold: f64) -> Vec<[f32; 2]> {
+/// Contacts of two foot joints per frame transition (HumanML3D's rule): `true` where the squared displacement
+/// from frame `t` to `t + 1` is below `threshold` ([`FOOT_CONTACT_THRESHOLD`] in HumanML3D).
+pub fn foot_contacts(frames: &[Vec<Vec3>], feet: [usize; 2], threshold: f64) -> Vec<[bool; 2]> {
     frames
         .windows(2)
         .map(|w| {
             feet.map(|j| {
                 let d = quat::sub(w[1][j], w[0][j]);
-                if quat::dot(d, d) < threshold { 1.0 } else { 0.0 }
+                quat::dot(d, d) < threshold
             })
         })
         .collect()
@@ -138,8 +138,9 @@ pub fn features_from_joints_with(joints: &Joints, skeleton: &Skeleton, feet_thre
             row[c..c + 3].copy_from_slice(&vel.map(|x| x as f32));
         }
         let fc = layout.foot_contact().start;
-        row[fc..fc + 2].copy_from_slice(&feet_l[t]);
-        row[fc + 2..fc + 4].copy_from_slice(&feet_r[t]);
+        let as_f32 = |c: [bool; 2]| c.map(|down| if down { 1.0f32 } else { 0.0 });
+        row[fc..fc + 2].copy_from_slice(&as_f32(feet_l[t]));
+        row[fc + 2..fc + 4].copy_from_slice(&as_f32(feet_r[t]));
     }
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {
         return Err(Error::invalid(

@@ -30,7 +30,10 @@
 use m2dm_core::quat::{self, Quat, Vec3};
 use m2dm_core::{Joints, Skeleton};
 
+use m2dm_core::features::{FOOT_CONTACT_THRESHOLD, foot_contacts as contacts};
+
 use crate::export::bvh::euler;
+use crate::export::{check_fps, rig, t2m_skeleton_of};
 use crate::import::bvh::{Bvh, Channel};
 use crate::import::map::{Conversion, JointMap};
 use crate::{Error, Result};
@@ -81,15 +84,10 @@ pub struct Retargeted {
     pub conversion: Conversion,
 }
 
-/// The shortest rotation taking `u` to `d` (both non-zero), also when they are opposite.
+/// The shortest rotation taking `u` to `d` (both non-zero, any length), also when they are opposite: the
+/// export rig's arc on the unit vectors.
 fn between(u: Vec3, d: Vec3) -> Quat {
-    let (u, d) = (quat::normalize(u), quat::normalize(d));
-    let q = quat::qbetween(u, d);
-    if quat::norm(quat::sub(quat::qrot(q, u), d)) < 1e-6 {
-        return q;
-    }
-    let helper = if u[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
-    quat::from_axis_angle(quat::normalize(quat::cross(u, helper)), std::f64::consts::PI)
+    rig::between(quat::normalize(u), quat::normalize(d))
 }
 
 /// The twist about unit `axis` that turns the part of `from` perpendicular to it onto that of `to`.
@@ -125,18 +123,8 @@ struct Driver {
 /// [`m2dm_core::Error::Invalid`] for a target whose root has no position channels or a frame rate that is not
 /// positive.
 pub fn retarget(joints: &Joints, target: &Bvh, map: &JointMap, fps: f64) -> Result<Retargeted> {
-    let skel = Skeleton::t2m();
-    if joints.joints != skel.len() {
-        return Err(Error::Skeleton {
-            exporter: "retargeting",
-            expected: "the 22-joint HumanML3D (t2m) skeleton",
-            found: joints.joints,
-            hint: "",
-        });
-    }
-    if !(fps.is_finite() && fps > 0.0) {
-        return Err(Error::invalid("fps", format!("must be a positive number of frames per second, got {fps}")));
-    }
+    let skel = t2m_skeleton_of(joints, "retargeting")?;
+    check_fps(fps)?;
     let root = &target.joints[0];
     if !root.channels.iter().any(|c| matches!(c, Channel::Position(_))) {
         return Err(Error::invalid(
@@ -431,17 +419,11 @@ pub fn foot_sliding(feet: &[Vec<Vec3>], contact: &[Vec<bool>], fps: f64) -> f64 
 }
 
 /// HumanML3D's foot contacts of a t2m motion: a foot (ankle and toe) is down in frame `t` when each of its two
-/// joints moved less than √0.002 m since frame `t − 1` (`process_file`'s `fid_l`/`fid_r` threshold on squared
-/// displacement). Per frame: `[left, right]`.
+/// joints moved less than √0.002 m since frame `t − 1` (`process_file`'s rule,
+/// [`m2dm_core::features::foot_contacts`]); never in frame 0. Per frame: `[left, right]`.
 pub fn foot_contacts(joints: &Joints) -> Vec<Vec<bool>> {
     let skel = Skeleton::t2m();
     let frames = joints.to_frames_f64();
-    let down = |t: usize, [a, b]: [usize; 2]| {
-        t > 0
-            && [a, b].iter().all(|&j| {
-                let d = quat::sub(frames[t][j], frames[t - 1][j]);
-                quat::dot(d, d) < 0.002
-            })
-    };
-    (0..frames.len()).map(|t| vec![down(t, skel.left_foot), down(t, skel.right_foot)]).collect()
+    let per_foot = [skel.left_foot, skel.right_foot].map(|feet| contacts(&frames, feet, FOOT_CONTACT_THRESHOLD));
+    (0..frames.len()).map(|t| per_foot.iter().map(|c| t > 0 && c[t - 1] == [true, true]).collect()).collect()
 }

@@ -11,7 +11,7 @@ pub mod bvh;
 pub mod gltf;
 pub mod names;
 pub mod render;
-mod rig;
+pub(crate) mod rig;
 
 pub use crate::error::{Error, Result};
 
@@ -23,8 +23,31 @@ pub fn skeleton_of(joints: &Joints) -> Option<Skeleton> {
         .map(Skeleton::for_kind)
 }
 
+/// The t2m skeleton of a motion that an `exporter` ("BVH export") writes on it, after checking the motion.
+///
+/// # Errors
+/// [`Error::Skeleton`] unless the joints have the 22 joints of the t2m skeleton (KIT-ML motions are refused:
+/// KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion or a non-finite position.
+pub(crate) fn t2m_skeleton_of(joints: &Joints, exporter: &'static str) -> Result<Skeleton> {
+    let skeleton = Skeleton::t2m();
+    if joints.joints != skeleton.len() {
+        return Err(Error::Skeleton {
+            exporter,
+            expected: "the 22-joint HumanML3D (t2m) skeleton",
+            found: joints.joints,
+            hint: if joints.joints == Skeleton::kit().len() {
+                " (a KIT-ML motion: export supports HumanML3D's t2m skeleton only, KIT has no target skeleton)"
+            } else {
+                ""
+            },
+        });
+    }
+    check_motion(joints)?;
+    Ok(skeleton)
+}
+
 /// Checks that a frame rate is a positive, finite number.
-fn check_fps(fps: f64) -> Result<()> {
+pub(crate) fn check_fps(fps: f64) -> Result<()> {
     if fps.is_finite() && fps > 0.0 {
         Ok(())
     } else {

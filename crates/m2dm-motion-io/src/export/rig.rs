@@ -17,7 +17,7 @@ use m2dm_core::quat::{self, Quat, Vec3};
 use m2dm_core::{Joints, Skeleton};
 
 use super::names::RigNames;
-use super::{Error, Result, check_motion};
+use super::{Error, Result, t2m_skeleton_of};
 
 /// The hierarchy of the t2m target skeleton and a motion's local rotations on it.
 #[derive(Clone, Debug)]
@@ -36,20 +36,7 @@ impl Rig {
     /// KIT has no target skeleton here); [`m2dm_core::Error::Invalid`] for an empty motion or a non-finite
     /// position.
     pub(crate) fn for_motion(joints: &Joints, exporter: &'static str, names: RigNames) -> Result<Rig> {
-        let skeleton = Skeleton::t2m();
-        if joints.joints != skeleton.len() {
-            return Err(Error::Skeleton {
-                exporter,
-                expected: "the 22-joint HumanML3D (t2m) skeleton",
-                found: joints.joints,
-                hint: if joints.joints == Skeleton::kit().len() {
-                    " (a KIT-ML motion: export supports HumanML3D's t2m skeleton only, KIT has no target skeleton)"
-                } else {
-                    ""
-                },
-            });
-        }
-        check_motion(joints)?;
+        let skeleton = t2m_skeleton_of(joints, exporter)?;
         let offsets =
             skeleton.target_offsets().ok_or_else(|| Error::invalid("t2m skeleton", "has no target offsets"))?;
         let nodes = plan(&skeleton, &offsets, names);
@@ -155,7 +142,7 @@ fn add_joint(
 
 /// The shortest rotation taking unit `u` to unit `d`, also when they are opposite (where
 /// HumanML3D's `qbetween` returns the identity).
-fn between(u: Vec3, d: Vec3) -> Quat {
+pub(crate) fn between(u: Vec3, d: Vec3) -> Quat {
     let q = quat::qbetween(u, d);
     if quat::norm(quat::sub(quat::qrot(q, u), d)) < 1e-6 {
         return q;
