@@ -18,6 +18,8 @@
 //!
 //! Randomness comes from one seeded ChaCha stream per call, drawn as one uniform number per position and step,
 //! so a seed gives the same tokens on every backend (up to float rounding at category boundaries).
+//! [`sample_seeded`] gives every request a stream of its own instead, so that what a request gets does not depend
+//! on the other requests it is batched with (a server batching its clients' requests).
 
 use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::Backend;
@@ -125,6 +127,66 @@ pub fn sample<B: Backend, M: Denoise<B>>(
     config: &SampleConfig,
     device: &B::Device,
 ) -> Result<Vec<Sampled>, Error> {
+    sample_with(
+        model,
+        schedule,
+        requests,
+        config,
+        Noise::Shared(Box::new(ChaCha8Rng::seed_from_u64(config.seed))),
+        device,
+    )
+}
+
+/// As [`sample`], with the random stream of request `i` seeded by `seeds[i]` (`config.seed` is not used): a
+/// request's tokens are those it gets when sampled alone with its seed, whatever else is in the batch.
+///
+/// # Errors
+///
+/// As [`sample`]; [`Error::Sampling`] when `seeds` and `requests` differ in length.
+pub fn sample_seeded<B: Backend, M: Denoise<B>>(
+    model: &M,
+    schedule: &LogSchedule<B>,
+    requests: &[SampleRequest],
+    seeds: &[u64],
+    config: &SampleConfig,
+    device: &B::Device,
+) -> Result<Vec<Sampled>, Error> {
+    if seeds.len() != requests.len() {
+        return Err(Error::Sampling(format!("{} seeds for {} requests", seeds.len(), requests.len())));
+    }
+    let streams = seeds.iter().map(|&s| ChaCha8Rng::seed_from_u64(s)).collect();
+    sample_with(model, schedule, requests, config, Noise::PerRequest(streams), device)
+}
+
+/// Where the uniform numbers of the reverse chain come from.
+enum Noise {
+    /// One stream for the whole batch, row after row.
+    Shared(Box<ChaCha8Rng>),
+    /// A stream for each request.
+    PerRequest(Vec<ChaCha8Rng>),
+}
+
+impl Noise {
+    /// One uniform number per position of each of `batch` rows of `n`, `[batch, n]`.
+    fn uniforms<B: Backend>(&mut self, batch: usize, n: usize, device: &B::Device) -> Tensor<B, 2> {
+        let values: Vec<f32> = match self {
+            Noise::Shared(rng) => (0..batch * n).map(|_| rng.random::<f32>()).collect(),
+            Noise::PerRequest(streams) => {
+                streams.iter_mut().flat_map(|rng| (0..n).map(|_| rng.random::<f32>()).collect::<Vec<_>>()).collect()
+            }
+        };
+        Tensor::from_data(TensorData::new(values, [batch, n]), device)
+    }
+}
+
+fn sample_with<B: Backend, M: Denoise<B>>(
+    model: &M,
+    schedule: &LogSchedule<B>,
+    requests: &[SampleRequest],
+    config: &SampleConfig,
+    mut noise: Noise,
+    device: &B::Device,
+) -> Result<Vec<Sampled>, Error> {
     config.validate(schedule.steps())?;
     if requests.is_empty() {
         return Err(Error::Sampling("nothing to sample: no requests".into()));
@@ -148,9 +210,8 @@ pub fn sample<B: Backend, M: Denoise<B>>(
     // The text's part of the model, once for all steps.
     let context = model.context(&text, drop);
 
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let prior = schedule.log_prior().expand([batch, n, num_codes + 2]);
-    let mut x = sample_categorical(prior, uniforms(&mut rng, batch, n, device));
+    let mut x = sample_categorical(prior, noise.uniforms(batch, n, device));
     x = constraints.hold(x);
 
     let times = config.step_times(schedule.steps());
@@ -178,7 +239,7 @@ pub fn sample<B: Backend, M: Denoise<B>>(
         } else {
             posterior(log_x0, x.clone(), &schedule.jump(t, s))
         };
-        x = sample_categorical(log_next, uniforms(&mut rng, batch, n, device));
+        x = sample_categorical(log_next, noise.uniforms(batch, n, device));
         x = constraints.hold(x);
     }
 
@@ -292,11 +353,6 @@ fn doubled<B: Backend>(
 
 fn bool_tensor<B: Backend>(values: &[bool], device: &B::Device) -> Tensor<B, 1, Bool> {
     Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), device)
-}
-
-fn uniforms<B: Backend>(rng: &mut ChaCha8Rng, batch: usize, n: usize, device: &B::Device) -> Tensor<B, 2> {
-    let values: Vec<f32> = (0..batch * n).map(|_| rng.random::<f32>()).collect();
-    Tensor::from_data(TensorData::new(values, [batch, n]), device)
 }
 
 #[cfg(test)]

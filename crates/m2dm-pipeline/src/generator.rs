@@ -8,7 +8,7 @@ use m2dm_core::kinematics::recover_from_ric;
 use m2dm_core::run::RunDir;
 use m2dm_core::{Features, Joints, MotionLayout};
 use m2dm_diffusion::LogSchedule;
-use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample};
+use m2dm_diffusion::sample::{SampleConfig, SampleRequest, Sampled, sample, sample_seeded};
 use m2dm_diffusion::train::TrainedDiffusion;
 use m2dm_vq::train::TrainedVq;
 
@@ -153,6 +153,73 @@ impl<B: Backend> Generator<B> {
     /// What the sampler refuses (an empty batch, a length out of range, bad settings).
     pub fn sample_batch(&self, requests: &[SampleRequest], config: &SampleConfig) -> Result<Vec<Sampled>> {
         Ok(sample(&self.diffusion.model, &self.schedule, requests, config, &self.device)?)
+    }
+
+    /// Samples a batch of requests at once, request `i` with its own random stream seeded by `seeds[i]`
+    /// (`config.seed` is not used): each gets the tokens it gets alone, whatever it is batched with.
+    ///
+    /// # Errors
+    /// As [`sample_batch`](Self::sample_batch); seeds and requests of different counts.
+    pub fn sample_seeded(
+        &self,
+        requests: &[SampleRequest],
+        seeds: &[u64],
+        config: &SampleConfig,
+    ) -> Result<Vec<Sampled>> {
+        Ok(sample_seeded(&self.diffusion.model, &self.schedule, requests, seeds, config, &self.device)?)
+    }
+
+    /// Several motions at once, one per `(text, frames, seed)` (frames `None`: the model chooses), sampled as one
+    /// batch with [`sample_seeded`](Self::sample_seeded) and decoded as one: motion `i` is the one
+    /// [`generate_batch`](Self::generate_batch) gives for request `i` alone. A request that fails on its own (an
+    /// empty caption, a bad length, no token sampled) fails alone; the others are still made.
+    ///
+    /// # Errors
+    /// The outer error fails them all: settings the sampler refuses, a decoding failure.
+    pub fn generate_batch(
+        &self,
+        requests: &[(String, Option<usize>, u64)],
+        config: &SampleConfig,
+    ) -> Result<Vec<Result<Motion>>> {
+        let mut out: Vec<Option<Result<Motion>>> = Vec::with_capacity(requests.len());
+        let mut batch = Vec::new();
+        let mut seeds = Vec::new();
+        let mut rows = Vec::new();
+        for (i, (text, frames, seed)) in requests.iter().enumerate() {
+            let checked = check_text(text).and_then(|()| frames.map(|f| self.length_tokens(f)).transpose());
+            match checked {
+                Ok(length) => {
+                    batch.push(SampleRequest { text: text.clone(), length, known: Vec::new() });
+                    seeds.push(*seed);
+                    rows.push(i);
+                    out.push(None);
+                }
+                Err(e) => out.push(Some(Err(e))),
+            }
+        }
+        if !batch.is_empty() {
+            let sampled = self.sample_seeded(&batch, &seeds, config)?;
+            let mut decode = Vec::new();
+            for (s, &row) in sampled.iter().zip(&rows) {
+                if s.tokens.is_empty() {
+                    out[row] = Some(Err(Error::NoTokens { text: requests[row].0.clone() }));
+                } else {
+                    decode.push((row, s.clone()));
+                }
+            }
+            // Decoded in batches of one length: padding a shorter motion would change its last frames (the
+            // decoder's convolutions see past its end).
+            decode.sort_by_key(|(_, s)| s.tokens.len());
+            for group in decode.chunk_by(|a, b| a.1.tokens.len() == b.1.tokens.len()) {
+                let ids: Vec<Vec<usize>> =
+                    group.iter().map(|(_, s)| s.tokens.iter().map(|&t| t as usize).collect()).collect();
+                for ((row, sampled), features) in group.iter().zip(self.decode_batch(&ids)?) {
+                    let joints = self.joints(&features)?;
+                    out[*row] = Some(Ok(Motion { sampled: sampled.clone(), features, joints }));
+                }
+            }
+        }
+        Ok(out.into_iter().map(|m| m.unwrap_or(Err(Error::NothingToDecode))).collect())
     }
 
     /// The de-normalised features of a motion's tokens.

@@ -2,6 +2,7 @@
 
 #![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
 
+mod batch;
 mod edit;
 mod seams;
 
