@@ -20,6 +20,7 @@ pub mod paths;
 pub mod priority;
 pub mod runs;
 pub mod sampling;
+pub mod serve;
 pub mod side_by_side;
 pub mod tokenize;
 pub mod train;
@@ -70,6 +71,9 @@ pub enum Command {
     /// Per-code priorities (paper §3.3): static from token frequencies, dynamic from a masking agent; plots.
     #[command(subcommand)]
     Priority(priority::PriorityCommand),
+    /// m2dm studio: a web page and a JSON API to generate, edit, compose, watch and download motion
+    /// (http://127.0.0.1:8080/ by default).
+    Serve(serve::ServeArgs),
     /// The whole pipeline on the built-in synthetic data: data, VQ-VAE, priorities, two denoisers, evaluator,
     /// evaluation and example prompts, with REPORT.md and report.json (about 15 minutes on 2 cores; --quick: 3).
     Demo(demo::DemoArgs),
@@ -91,5 +95,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => eval::run(args),
         Command::Priority(cmd) => priority::run(cmd),
         Command::Demo(args) => demo::run(args),
+        Command::Serve(args) => serve::run(args),
     }
 }
