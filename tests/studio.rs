@@ -52,6 +52,28 @@ fn the_api_generates_edits_composes_and_downloads() {
     let again = post_json(&http, &url("api/generate"), &request).json();
     assert_ne!(again["id"], first["id"], "every motion has its own id");
     assert_eq!(again["joints"], first["joints"], "a seed gives the same motion");
+    // ... and the motion `m2dm generate` makes with that seed.
+    let cli = tmp.path().join("cli");
+    let o = common::cli::m2dm(&[
+        "generate",
+        "--text",
+        "a person walks forward",
+        "--length",
+        "40",
+        "--seed",
+        "3",
+        "--steps",
+        "10",
+        "--no-render",
+        "--out",
+        cli.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", common::cli::stderr(&o));
+    let written = m2dm_core::npy::read_joints(&cli.join("joints.npy"), 22).unwrap();
+    // JSON carries each f32 in its shortest form, which reads back as that f32.
+    let api: Vec<f32> = poses.iter().flatten().flat_map(|p| p.map(|v| v as f32)).collect();
+    let cli: Vec<f32> = written.positions.iter().flatten().copied().collect();
+    assert!(api == cli, "the API's motion is the CLI's for the same request");
     let free = post_json(&http, &url("api/generate"), &json!({"text": "a person jumps", "steps": 5})).json();
     assert!(free["frames"].as_u64().unwrap().is_multiple_of(4) && free["frames"].as_u64().unwrap() > 0);
 

@@ -75,12 +75,7 @@ impl Server {
 
     /// The peak resident memory of the server so far, bytes (`VmHWM`).
     pub fn peak_rss_bytes(&self) -> u64 {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).unwrap_or_default();
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix("VmHWM:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-            .map_or(0, |kb| kb * 1024)
+        proc_status_bytes(self.pid(), "VmHWM")
     }
 }
 
@@ -91,12 +86,17 @@ impl Drop for Server {
     }
 }
 
-/// The resident memory of process `pid` now, bytes (`VmRSS` of /proc).
+/// The resident memory of process `pid` now, bytes (`VmRSS`).
 pub fn rss_bytes(pid: u32) -> u64 {
+    proc_status_bytes(pid, "VmRSS")
+}
+
+/// A `kB` field of `/proc/PID/status`, bytes (0 when it cannot be read).
+fn proc_status_bytes(pid: u32, field: &str) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
     status
         .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
         .map_or(0, |kb| kb * 1024)
 }
