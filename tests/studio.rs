@@ -347,7 +347,9 @@ fn sigint_and_sigterm_finish_the_requests_in_flight_and_exit_cleanly() {
 
 #[test]
 fn a_host_other_than_loopback_is_warned_about() {
-    let server = Server::start(&["--host", "0.0.0.0"]);
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("store");
+    let server = Server::start(&["--host", "0.0.0.0", "--store", store.to_str().unwrap()]);
     let started = Instant::now();
     let mut lines = Vec::new();
     while !lines.iter().any(|l: &String| l.contains("no authentication")) {

@@ -15,18 +15,22 @@
 //!   frame before the span, `r_L = source(start − 1) − decoded(start − 1)`, and at the first kept frame after it,
 //!   `r_R = source(end) − decoded(end)`, are added to the span, blended linearly across it: frame `t` of the span
 //!   gets `decoded(t) + (1 − w)·r_L + w·r_R` with `w = (t − start + 1) / (end − start + 1)`. A side without a kept
-//!   neighbour (a continuation's end) has `r = 0`.
+//!   neighbour (a continuation's end) has `r = 0`. That joins the values; then the span's first and last
+//!   [`SEAM_FRAMES`] frames are smoothed against the kept ones (`smooth_seam`: the curve of smallest second
+//!   differences that leaves the kept frames with their velocity and returns to the decoded motion away from the
+//!   seam), so no joint jerks where kept and new frames meet.
 //! - **The path after the span.** An edit inside a motion must leave the frames after it where they were (their
 //!   joints equal the source's), so the span's root motion is corrected to the source span's total turn and
-//!   displacement: the turn's difference is spread evenly over the span's frames' rotation velocities, then the
-//!   displacement's difference evenly over their linear velocities (each rotated into its frame's facing).
+//!   displacement: the turn's difference is spread over the span's frames' rotation velocities, then the
+//!   displacement's difference over their linear velocities (each rotated into its frame's facing), both with
+//!   the weights of a Hann window over the span, which vanish at its ends and so keep the velocities continuous.
 //! - **Compose.** Each segment is sampled alone at its length (a segment longer than `N` tokens in pieces of at
 //!   most `N`), all in one batch; then every transition between consecutive pieces is inpainted with both
 //!   neighbours known: the last [`TRANSITION_TOKENS`] tokens of the piece before the boundary are sampled again
 //!   from its own prompt, then the first [`TRANSITION_TOKENS`] of the piece after it from its own, with
 //!   [`CONTEXT_TOKENS`] tokens of each neighbour known (every transition in the same two batches). The whole
 //!   sequence is decoded in overlapping windows of `N` tokens, crossfaded over [`DECODE_OVERLAP_TOKENS`], and the
-//!   features around each boundary are low-passed ([`BLEND_FRAMES`] either side, see `smooth_around`).
+//!   features within [`SEAM_FRAMES`] of each boundary are smoothed (`smooth_seam`, both sides free).
 
 use m2dm_core::quat;
 use m2dm_core::{Features, MotionLayout};
@@ -250,6 +254,14 @@ impl<B: Backend> Generator<B> {
         let mut features = source.clone();
         let offset = ws * rate;
         splice(&mut features, &decoded, offset, span, span.end < (ws + w) * rate);
+        // The span's side of each seam is smoothed; the kept frames stay as they are.
+        let (first, end) = (span.start, span.end);
+        if first > 0 {
+            smooth_seam(&mut features, first, first..(first + SEAM_FRAMES).min(end));
+        }
+        if end < source.frames() {
+            smooth_seam(&mut features, end, end.saturating_sub(SEAM_FRAMES).max(first)..end);
+        }
         if span.end < source.frames() {
             keep_path(&mut features, source, span, &self.layout());
         }
@@ -292,6 +304,7 @@ impl<B: Backend> Generator<B> {
         let mut features = prefix.slice_frames(0..usable);
         features.data.extend(std::iter::repeat_n(0.0, (frames - usable) * prefix.dim));
         splice(&mut features, &decoded, 0, Span { start: usable, end: frames }, false);
+        smooth_seam(&mut features, usable, usable..(usable + SEAM_FRAMES).min(frames));
         self.finish(tokens, features)
     }
 
@@ -377,7 +390,8 @@ impl<B: Backend> Generator<B> {
         }
         let mut features = self.decode_long(&tokens)?;
         for &start in &starts[1..] {
-            smooth_around(&mut features, start * rate);
+            let b = start * rate;
+            smooth_seam(&mut features, b, b.saturating_sub(SEAM_FRAMES)..b + SEAM_FRAMES);
         }
         let mut timeline = Vec::with_capacity(segments.len());
         let mut at = 0;
@@ -455,31 +469,80 @@ impl<B: Backend> Generator<B> {
     }
 }
 
-/// Frames either side of a compose boundary that `smooth_around` blends.
-pub const BLEND_FRAMES: usize = 8;
+/// Frames on each side of a seam that `smooth_seam` may change (one token's worth three times).
+pub const SEAM_FRAMES: usize = 12;
 
-/// Low-passes the features around frame `boundary` (a Gaussian of σ = 1.5 frames, frames clamped at the ends),
-/// blended in with a weight that is 1 at the boundary and falls linearly to 0 at [`BLEND_FRAMES`] either side.
-/// The features are root velocities and root-relative poses, so the blend is a blend of motion.
-fn smooth_around(features: &mut Features, boundary: usize) {
-    const SIGMA: f64 = 1.5;
+/// The seam smoother: frames `free` around `seam` replaced by the curve closest to them whose second differences
+/// are smallest, every other frame held as it is (a Whittaker smoother with fixed ends, per feature channel):
+/// minimise `Σ_t (x[t−1] − 2x[t] + x[t+1])² + Σ_{t ∈ free} λ_t (x[t] − y[t])²` over `x[free]`, where `y` are the
+/// features as they were and the first sum runs over every frame whose stencil touches `free`. `λ_t` grows with
+/// the distance from the seam, `(d/SEAM_FRAMES)⁴`: at the seam the curve is as smooth as the held frames allow,
+/// and it returns to the features away from it. Held frames beside `free` keep their values, and the curve
+/// leaves them with their velocity, so no joint jumps or jerks where kept and new frames meet.
+fn smooth_seam(features: &mut Features, seam: usize, free: std::ops::Range<usize>) {
     let (dim, frames) = (features.dim, features.frames());
-    let reach = 4isize; // ⌈3σ⌉ frames
-    let kernel: Vec<f64> = (-reach..=reach).map(|d| (-(d * d) as f64 / (2.0 * SIGMA * SIGMA)).exp()).collect();
-    let total: f64 = kernel.iter().sum();
-    let first = boundary.saturating_sub(BLEND_FRAMES);
-    let last = (boundary + BLEND_FRAMES).min(frames);
-    let original = features.clone();
-    for t in first..last {
-        let alpha = 1.0 - (t as f64 - boundary as f64).abs() / BLEND_FRAMES as f64;
-        for c in 0..dim {
-            let mut v = 0.0;
-            for (k, w) in kernel.iter().enumerate() {
-                let u = (t as isize + k as isize - reach).clamp(0, frames as isize - 1) as usize;
-                v += w * f64::from(original.data[u * dim + c]);
+    let free = free.start..free.end.min(frames);
+    let n = free.len();
+    if n == 0 || frames < 3 {
+        return;
+    }
+    // Rows of the second differences whose stencil touches a free frame.
+    let centres: Vec<usize> = (free.start.max(1) - 1..(free.end + 1).min(frames - 1)).filter(|&t| t >= 1).collect();
+    let lambda: Vec<f64> = free
+        .clone()
+        .map(|t| {
+            let d = (t as f64 - seam as f64 + 0.5).abs() + 0.5;
+            (d / SEAM_FRAMES as f64).powi(4)
+        })
+        .collect();
+    // A = MᵀM + Λ (n × n), the same for every channel.
+    let mut a = vec![0.0f64; n * n];
+    for (i, l) in lambda.iter().enumerate() {
+        a[i * n + i] += l;
+    }
+    let stencil = |t: usize| [(t - 1, 1.0f64), (t, -2.0), (t + 1, 1.0)];
+    for &t in &centres {
+        let cols: Vec<(usize, f64)> =
+            stencil(t).into_iter().filter(|(u, _)| free.contains(u)).map(|(u, w)| (u - free.start, w)).collect();
+        for &(i, wi) in &cols {
+            for &(j, wj) in &cols {
+                a[i * n + j] += wi * wj;
             }
-            let x = f64::from(original.data[t * dim + c]);
-            features.data[t * dim + c] = ((1.0 - alpha) * x + alpha * v / total) as f32;
+        }
+    }
+    let original = features.clone();
+    let y = |t: usize, c: usize| f64::from(original.data[t * dim + c]);
+    // Cholesky factor of A (symmetric positive definite: Λ > 0).
+    let mut l = vec![0.0f64; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let sum: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+            l[i * n + j] =
+                if i == j { (a[i * n + i] - sum).max(1e-12).sqrt() } else { (a[i * n + j] - sum) / l[j * n + j] };
+        }
+    }
+    for c in 0..dim {
+        // b = Λy − Mᵀ(the held frames' part of each row).
+        let mut b: Vec<f64> = free.clone().zip(&lambda).map(|(t, l)| l * y(t, c)).collect();
+        for &t in &centres {
+            let held: f64 = stencil(t).into_iter().filter(|(u, _)| !free.contains(u)).map(|(u, w)| w * y(u, c)).sum();
+            for (u, w) in stencil(t) {
+                if free.contains(&u) {
+                    b[u - free.start] -= w * held;
+                }
+            }
+        }
+        // L z = b, Lᵀ x = z.
+        for i in 0..n {
+            let sum: f64 = (0..i).map(|k| l[i * n + k] * b[k]).sum();
+            b[i] = (b[i] - sum) / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let sum: f64 = (i + 1..n).map(|k| l[k * n + i] * b[k]).sum();
+            b[i] = (b[i] - sum) / l[i * n + i];
+        }
+        for (t, x) in free.clone().zip(b) {
+            features.data[t * dim + c] = x as f32;
         }
     }
 }
@@ -511,12 +574,18 @@ fn splice(out: &mut Features, decoded: &Features, offset: usize, span: Span, rig
 fn keep_path(out: &mut Features, source: &Features, span: Span, layout: &MotionLayout) {
     let (rv, lv) = (layout.root_rot_vel().start, layout.root_lin_vel().start);
     let dim = out.dim;
+    // A correction spread with weights that vanish towards the span's ends (a Hann window over it, summing to 1),
+    // so the velocities stay continuous across the seams.
     let n = span.frames() as f64;
+    let hann: Vec<f64> =
+        (0..span.frames()).map(|i| (std::f64::consts::PI * (i as f64 + 0.5) / n).sin().powi(2)).collect();
+    let sum: f64 = hann.iter().sum();
+    let weights: Vec<f64> = hann.iter().map(|w| w / sum).collect();
     // The turn: frame t's rotation velocity turns the root between frames t and t + 1.
     let turn = |f: &Features| (span.start..span.end).map(|t| f64::from(f.row(t)[rv])).sum::<f64>();
-    let delta = (turn(source) - turn(out)) / n;
-    for t in span.start..span.end {
-        out.data[t * dim + rv] = (f64::from(out.data[t * dim + rv]) + delta) as f32;
+    let delta = turn(source) - turn(out);
+    for (t, w) in (span.start..span.end).zip(&weights) {
+        out.data[t * dim + rv] = (f64::from(out.data[t * dim + rv]) + delta * w) as f32;
     }
     // The displacement: frame t's linear velocity, in the facing after frame t's turn, moves the root to t + 1.
     let before: f64 = (0..span.start).map(|t| f64::from(source.row(t)[rv])).sum();
@@ -535,10 +604,10 @@ fn keep_path(out: &mut Features, source: &Features, span: Span, layout: &MotionL
     };
     let (want, _) = travel(source);
     let (have, facings) = travel(out);
-    let each = quat::scale(quat::sub(want, have), 1.0 / n);
-    for (t, q) in (span.start..span.end).zip(facings) {
-        // The local velocity `c` whose world step qrot(qinv(q), c) is `each`.
-        let c = quat::qrot(q, each);
+    let missing = quat::sub(want, have);
+    for ((t, q), w) in (span.start..span.end).zip(facings).zip(&weights) {
+        // The local velocity `c` whose world step qrot(qinv(q), c) is this frame's share of what is missing.
+        let c = quat::qrot(q, quat::scale(missing, *w));
         out.data[t * dim + lv] = (f64::from(out.data[t * dim + lv]) + c[0]) as f32;
         out.data[t * dim + lv + 1] = (f64::from(out.data[t * dim + lv + 1]) + c[2]) as f32;
     }
@@ -547,6 +616,48 @@ fn keep_path(out: &mut Features, source: &Features, span: Span, layout: &MotionL
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A jittery ramp with a velocity kink at frame 20, as a decoded span placed after kept frames.
+    fn kinked(frames: usize) -> Features {
+        let data = (0..frames)
+            .flat_map(|t| {
+                let x = t as f32;
+                let base = if t < 20 { 0.01 * x } else { 0.2 + 0.05 * (x - 20.0) };
+                let jitter = if t >= 20 { 0.02 * if t % 2 == 0 { 1.0 } else { -1.0 } } else { 0.0 };
+                [base + jitter, -base]
+            })
+            .collect();
+        Features { dim: 2, data }
+    }
+
+    fn largest_second_difference(f: &Features, range: std::ops::Range<usize>) -> f32 {
+        range
+            .flat_map(|t| (0..f.dim).map(move |c| (t, c)))
+            .map(|(t, c)| (f.row(t - 1)[c] - 2.0 * f.row(t)[c] + f.row(t + 1)[c]).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn the_seam_smoother_keeps_held_frames_and_takes_the_jerk_out() {
+        let before = kinked(60);
+        let mut after = before.clone();
+        smooth_seam(&mut after, 20, 20..20 + SEAM_FRAMES);
+        for t in (0..20).chain(20 + SEAM_FRAMES..60) {
+            assert_eq!(after.row(t), before.row(t), "frame {t} is held");
+        }
+        let (was, is) = (largest_second_difference(&before, 19..26), largest_second_difference(&after, 19..26));
+        assert!(is < 0.25 * was, "the largest second difference near the seam falls from {was} to {is}");
+        // Away from the seam the curve returns to the features.
+        let end = 20 + SEAM_FRAMES - 1;
+        assert!((after.row(end)[0] - before.row(end)[0]).abs() < 0.05, "{:?} {:?}", after.row(end), before.row(end));
+        // A smooth line is left as it is.
+        let line = Features { dim: 1, data: (0..40).map(|t| 0.1 * t as f32).collect() };
+        let mut smoothed = line.clone();
+        smooth_seam(&mut smoothed, 10, 4..28);
+        for (a, b) in smoothed.data.iter().zip(&line.data) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
 
     #[test]
     fn lengths_read_seconds_and_frames() {
