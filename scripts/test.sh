@@ -12,7 +12,9 @@
 #
 # The default needs nothing but cargo; with node and npm on the machine it also installs npm's `gltf-validator`
 # (the Khronos glTF-Validator, into $HOME/.cache/m2dm-npm) once, which checks every GLB the tests write
-# (tests/export_gltf.rs skips that check loudly without it). `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
+# (tests/export_gltf.rs skips that check loudly without it), and npm's `three` beside it, whose GLTFLoader plays
+# our GLB in Chromium (tests/threejs_gltf.rs; with tests/studio_browser.rs it needs Debian's chromium and
+# chromium-driver, and skips loudly without them). `--wgpu` first installs, on Debian/Ubuntu, Mesa's software Vulkan driver
 # (lavapipe), which gives wgpu an adapter on machines without a GPU. It is a second build of burn and the
 # workspace (the backend is chosen at compile time, DESIGN.md §9), which is why the default leaves it out. Extra
 # arguments go to every `cargo test`.
@@ -42,6 +44,12 @@ if [ ! -d "$validator_dir/node_modules/gltf-validator" ] && command -v npm >/dev
     mkdir -p "$validator_dir"
     npm install --prefix "$validator_dir" --no-audit --no-fund --silent gltf-validator@2.0.0-dev.3.10 >&2 \
         || echo "warning: could not install gltf-validator; tests/export_gltf.rs will skip the validator" >&2
+fi
+if [ ! -d "$validator_dir/node_modules/three" ] && command -v npm >/dev/null 2>&1; then
+    echo "installing npm's three into $validator_dir (three.js's GLTFLoader in Chromium, for tests/threejs_gltf.rs)" >&2
+    mkdir -p "$validator_dir"
+    npm install --prefix "$validator_dir" --no-audit --no-fund --silent three@0.187.0 >&2 \
+        || echo "warning: could not install three; tests/threejs_gltf.rs will skip" >&2
 fi
 export M2DM_GLTF_VALIDATOR="${M2DM_GLTF_VALIDATOR:-$validator_dir/node_modules}"
 
