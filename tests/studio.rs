@@ -359,3 +359,33 @@ fn a_host_other_than_loopback_is_warned_about() {
     }
     assert!(server.url.starts_with("http://0.0.0.0:"), "{}", server.url);
 }
+
+#[test]
+fn a_token_guards_the_api_and_not_the_page() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("store");
+    let server = Server::start(&["--store", store.to_str().unwrap(), "--token", "s3cret-Token"]);
+    let http = agent(TIMEOUT);
+    let url = |path: &str| format!("{}{path}", server.url);
+    assert_eq!(get(&http, &url("")).status, 200, "the page is public");
+    let denied = get(&http, &url("api/health"));
+    assert_eq!(denied.status, 401);
+    assert!(denied.json()["error"].as_str().unwrap().contains("token"));
+    let body = json!({"text": "a person walks", "length": 20, "steps": 2}).to_string();
+    let with = |token: &str| {
+        let r = http.post(url("api/generate")).header("authorization", format!("Bearer {token}")).send(body.as_bytes());
+        r.unwrap().status().as_u16()
+    };
+    assert_eq!(with("wrong-Token"), 401);
+    assert_eq!(with("s3cret-Toke"), 401, "a prefix is not the token");
+    assert_eq!(post(&http, &url("api/generate"), body.as_bytes()).status, 401);
+    let mut made =
+        http.post(url("api/generate")).header("authorization", "Bearer s3cret-Token").send(body.as_bytes()).unwrap();
+    assert_eq!(made.status().as_u16(), 200);
+    let made: Value = serde_json::from_str(&made.body_mut().read_to_string().unwrap()).unwrap();
+    let id = made["id"].as_str().unwrap();
+    let file = format!("api/motions/{id}/motion.bvh");
+    assert_eq!(get(&http, &url(&file)).status, 401);
+    assert_eq!(get(&http, &url(&format!("{file}?token=s3cret-Token"))).status, 200, "download links carry it");
+    assert!(server.stderr_lines().iter().any(|l| l.contains("#token=TOKEN")));
+}

@@ -152,4 +152,16 @@ fn a_person_generates_watches_composes_edits_and_downloads_in_chromium() {
     let name = file.file_name().unwrap().to_string_lossy().into_owned();
     assert!(name.starts_with("m2dm-") && name.ends_with("motion.bvh"), "{name}");
     assert!(studio(&browser, "lastError").is_null());
+
+    // A server with a token: the page opened as /#token=... sends it, and its download links carry it.
+    let guarded = Server::start(&["--store", tmp.path().join("guarded").to_str().unwrap(), "--token", "t0ken"]);
+    browser.goto(&format!("{}#token=t0ken", guarded.url));
+    browser.wait_for("return window.studio && window.studio.info !== null;", WAIT, "the page reads /api/health");
+    browser.type_into("steps", "2");
+    browser.click("generate");
+    browser.wait_for("return window.studio.motion !== null && !window.studio.busy;", WAIT, "a motion arrives");
+    let href = browser.script("return document.getElementById('download-motion-bvh').href;", json!([]));
+    assert!(href.as_str().unwrap().ends_with("motion.bvh?token=t0ken"), "{href}");
+    let hash = browser.script("return location.hash;", json!([]));
+    assert_eq!(hash, "", "the token leaves the address bar");
 }

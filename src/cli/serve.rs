@@ -46,6 +46,10 @@ pub struct ServeArgs {
     /// Reverse diffusion steps of a request that names none.
     #[arg(long, default_value_t = 25)]
     pub steps: usize,
+    /// Require this token on every API request (`Authorization: Bearer TOKEN`; the page takes it from
+    /// /#token=TOKEN). Default: $M2DM_TOKEN, else none.
+    #[arg(long, env = "M2DM_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
 }
 
 /// Run `m2dm serve`.
@@ -71,8 +75,11 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     };
     let store = Arc::new(Store::open(&root, args.max_motions, temporary)?);
     let (engine, worker) = m2dm_studio::engine::channel(EngineConfig { queue: args.queue, max_batch: args.max_batch });
-    let studio =
-        Arc::new(Studio { engine, store: Arc::clone(&store), info, limits: Limits::default(), queue: args.queue });
+    if args.token.as_deref().is_some_and(str::is_empty) {
+        bail!("--token is empty");
+    }
+    let (queue, token) = (args.queue, args.token.clone());
+    let studio = Arc::new(Studio { engine, store: Arc::clone(&store), info, limits: Limits::default(), queue, token });
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("m2dm-http")
@@ -82,11 +89,14 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     let listener =
         runtime.block_on(tokio::net::TcpListener::bind(addr)).with_context(|| format!("cannot listen on {addr}"))?;
     let bound = listener.local_addr().context("the listening address")?;
-    if !bound.ip().is_loopback() {
+    if !bound.ip().is_loopback() && args.token.is_none() {
         eprintln!(
-            "warning: listening on {bound}, which other machines can reach; m2dm serve has no authentication, so \
-             anyone who can connect can generate motion and download what is stored"
+            "warning: listening on {bound}, which other machines can reach, with no authentication: anyone who can \
+             connect can generate motion and download what is stored (--token TOKEN requires a token)"
         );
+    }
+    if args.token.is_some() {
+        eprintln!("every API request needs the token; open the page as http://{bound}/#token=TOKEN");
     }
     eprintln!("model {} ({} backend); motions in {}", dir.display(), backend::NAME, store.root().display());
     println!("m2dm studio: http://{bound}/");

@@ -21,10 +21,23 @@ const PALETTE = ["#f2c14e", "#f78154", "#4d9de0", "#5fad56", "#e15554", "#b78df0
 
 // ---- the API ----
 
+// A server started with --token needs it on every API request: the page takes it from #token=... once and keeps
+// it for the tab's session (it never goes into a URL the server logs, except the download links).
+const TOKEN = (() => {
+  const match = location.hash.match(/token=([^&]+)/);
+  if (match) {
+    sessionStorage.setItem("m2dm-token", decodeURIComponent(match[1]));
+    history.replaceState(null, "", location.pathname);
+  }
+  return sessionStorage.getItem("m2dm-token");
+})();
+
 async function api(path, body) {
+  const headers = body === undefined ? {} : { "Content-Type": "application/json" };
+  if (TOKEN) headers.Authorization = `Bearer ${TOKEN}`;
   const response = await fetch(path, {
     method: body === undefined ? "GET" : "POST",
-    headers: body === undefined ? {} : { "Content-Type": "application/json" },
+    headers,
     body: body === undefined ? undefined : JSON.stringify(body),
   });
   const json = await response.json().catch(() => ({ error: `the server answered ${response.status}` }));
@@ -155,7 +168,7 @@ function show(motion) {
   for (const [name, href] of Object.entries(motion.downloads)) {
     const item = document.createElement("li");
     const link = document.createElement("a");
-    link.href = href;
+    link.href = TOKEN ? `${href}?token=${encodeURIComponent(TOKEN)}` : href;
     link.download = `m2dm-${motion.id.slice(0, 8)}-${name}`;
     link.textContent = labels[name] || name;
     link.id = `download-${name.replace(".", "-")}`;

@@ -23,7 +23,8 @@
 //! let store = Arc::new(Store::open(std::path::Path::new("studio-motions"), 200, false)?);
 //! let (engine, worker) = m2dm_studio::engine::channel(EngineConfig::default());
 //! let info = ModelInfo::of(&generator, "default", 25);
-//! let studio = Arc::new(Studio { engine, store: Arc::clone(&store), info, limits: Limits::default(), queue: 64 });
+//! let limits = Limits::default();
+//! let studio = Arc::new(Studio { engine, store: Arc::clone(&store), info, limits, queue: 64, token: None });
 //! let runtime = tokio::runtime::Runtime::new()?;
 //! let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:8080"))?;
 //! let server = std::thread::spawn(move || {

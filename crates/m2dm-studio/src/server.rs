@@ -44,19 +44,25 @@ pub struct Studio {
     pub limits: Limits,
     /// The queue's capacity, as reported.
     pub queue: usize,
+    /// When set, every `/api/` request must carry it: `Authorization: Bearer TOKEN`, or `?token=TOKEN` (for
+    /// download links). The page and its files stay public.
+    pub token: Option<String>,
 }
 
 /// The router of the page and the API.
 pub fn router(studio: Arc<Studio>) -> Router {
-    Router::new()
-        .route("/", get(|| async { page::asset("index.html") }))
-        .route("/studio.js", get(|| async { page::asset("studio.js") }))
-        .route("/studio.css", get(|| async { page::asset("studio.css") }))
+    let api = Router::new()
         .route("/api/health", get(health))
         .route("/api/generate", post(generate))
         .route("/api/edit", post(edit))
         .route("/api/compose", post(compose))
         .route("/api/motions/{id}/{file}", get(download))
+        .route_layer(axum::middleware::from_fn_with_state(Arc::clone(&studio), require_token));
+    Router::new()
+        .route("/", get(|| async { page::asset("index.html") }))
+        .route("/studio.js", get(|| async { page::asset("studio.js") }))
+        .route("/studio.css", get(|| async { page::asset("studio.css") }))
+        .merge(api)
         .fallback(|| async { ApiError::not_found("no such page or API route") })
         .method_not_allowed_fallback(|| async {
             let mut e = ApiError::not_found("this route does not take that method");
@@ -64,6 +70,33 @@ pub fn router(studio: Arc<Studio>) -> Router {
             e
         })
         .with_state(studio)
+}
+
+/// Refuses an API request without the server's token (when it has one) with 401.
+async fn require_token(
+    State(studio): State<Arc<Studio>>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    if let Some(token) = &studio.token {
+        let header = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+        let bearer = header.and_then(|v| v.strip_prefix("Bearer "));
+        let query = request.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("token="));
+        let given = bearer.or(query).unwrap_or("");
+        if !same_secret(given.as_bytes(), token.as_bytes()) {
+            let mut e = ApiError::bad_request(
+                "this server needs its token: send `Authorization: Bearer TOKEN`, or open the page as /#token=TOKEN",
+            );
+            e.status = StatusCode::UNAUTHORIZED;
+            return e.into_response();
+        }
+    }
+    next.run(request).await
+}
+
+/// Compares two secrets in time that depends on their lengths only.
+fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
 /// Serves `router(studio)` on `listener` until `shutdown` completes, then finishes the requests in flight.
