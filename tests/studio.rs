@@ -93,6 +93,16 @@ fn the_api_generates_edits_composes_and_downloads() {
     assert!(max_abs_diff(&a[32..56], &b[32..56]) > 1e-3, "the span is regenerated");
     assert_eq!(edited["captions"], json!([[0, "a person walks"], [32, "a person jumps"], [56, "a person walks"]]));
 
+    // Continue: the source's frames kept, up to a length longer than one prompt makes.
+    let extend = json!({"source": source["id"], "length": 240, "text": "a person runs", "steps": 10});
+    let extended = post_json(&http, &url("api/extend"), &extend);
+    assert_eq!(extended.status, 200, "{}", String::from_utf8_lossy(&extended.body));
+    let extended = extended.json();
+    assert_eq!((extended["frames"].clone(), extended["kind"].clone()), (json!(240), json!("extend")));
+    assert_eq!(extended["span"], json!([80, 240]));
+    assert!(max_abs_diff(&a, &joints(&extended)[..80]) <= 1e-5, "the source's frames are kept");
+    assert_eq!(extended["captions"], json!([[0, "a person walks"], [80, "a person runs"]]));
+
     // Compose: one motion with its timeline.
     let compose = json!({"segments": [{"text": "a person walks", "length": "3s"}, {"text": "a person jumps", "length": 40}],
                          "steps": 10});
@@ -128,8 +138,8 @@ fn the_api_generates_edits_composes_and_downloads() {
     assert!(store.join(&id).join("motion.bvh").is_file(), "an export is kept once made");
 
     let health = get(&http, &url("api/health")).json();
-    assert_eq!(health["motions"], 6);
-    assert!(health["motions_made"].as_u64().unwrap() >= 6);
+    assert_eq!(health["motions"], 7);
+    assert!(health["motions_made"].as_u64().unwrap() >= 7);
 }
 
 #[test]
@@ -186,6 +196,10 @@ fn bad_requests_are_4xx_with_a_one_line_json_error_and_downloads_stay_in_the_sto
     posts.push(("api/edit", edit("[20, 80]").into_bytes(), 400, "ends past the source"));
     posts.push(("api/edit", edit("[8, 8]").into_bytes(), 400, "is empty"));
     posts.push(("api/edit", edit("[2, 8]").into_bytes(), 400, "multiples"));
+    let extend = |length: usize| format!(r#"{{"source": "{id}", "length": {length}, "text": "a person runs"}}"#);
+    posts.push(("api/extend", extend(40).into_bytes(), 400, "cannot continue a prefix of 40 frames to 40"));
+    posts.push(("api/extend", extend(42).into_bytes(), 400, "length is 42 frames"));
+    posts.push(("api/extend", extend(1204).into_bytes(), 400, "length is 1204 frames"));
     for (path, body, status, says) in posts {
         let answer = post(&http, &url(path), &body);
         let shown = String::from_utf8_lossy(&answer.body[..answer.body.len().min(300)]).into_owned();

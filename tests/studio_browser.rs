@@ -1,6 +1,6 @@
 //! m2dm studio in a real browser (Debian's Chromium, headless, driven by chromedriver over WebDriver): open the
-//! page, type a prompt, Generate, see the skeleton play on the canvas, compose two prompts, edit a span, and
-//! download a BVH that parses.
+//! page, type a prompt, Generate, see the skeleton play on the canvas, compose two prompts, edit a span, continue
+//! the motion, and download a BVH that parses.
 //!
 //! Without chromium and chromedriver the test prints a `SKIPPED` line and checks nothing;
 //! `M2DM_REQUIRE_BROWSER=1` (set by CI, which installs them) makes that a failure. `M2DM_SCREENSHOT=FILE` saves a
@@ -38,6 +38,13 @@ const CANVAS_PIXELS: &str = r#"
 
 fn studio(browser: &Browser, what: &str) -> Value {
     browser.script(&format!("return window.studio.{what};"), json!([]))
+}
+
+/// Clicks `#button` and waits for a motion other than the one shown (`what` names it in a failure).
+fn click_for_new_motion(browser: &Browser, button: &str, what: &str) {
+    let before = studio(browser, "motion.id");
+    browser.click(button);
+    browser.wait_for(&format!("return window.studio.motion.id !== {before} && !window.studio.busy;"), WAIT, what);
 }
 
 #[test]
@@ -102,13 +109,7 @@ fn a_person_generates_watches_composes_edits_and_downloads_in_chromium() {
     assert_eq!(studio(&browser, "frame"), 30);
 
     // Compose the two prompts the timeline starts with (3 s and 2 s).
-    let before = studio(&browser, "motion.id");
-    browser.click("compose");
-    browser.wait_for(
-        &format!("return window.studio.motion.id !== {before} && !window.studio.busy;"),
-        WAIT,
-        "a composed motion arrives",
-    );
+    click_for_new_motion(&browser, "compose", "a composed motion arrives");
     assert_eq!(studio(&browser, "motion.kind"), "compose");
     assert_eq!(studio(&browser, "motion.frames"), 100);
     let segments = studio(&browser, "motion.segments");
@@ -121,15 +122,17 @@ fn a_person_generates_watches_composes_edits_and_downloads_in_chromium() {
     browser.type_into("span-start", "1");
     browser.type_into("span-end", "2");
     browser.type_into("edit-prompt", "a person jumps high");
-    browser.click("edit");
-    browser.wait_for(
-        &format!("return window.studio.motion.id !== {composed} && !window.studio.busy;"),
-        WAIT,
-        "an edited motion arrives",
-    );
+    click_for_new_motion(&browser, "edit", "an edited motion arrives");
     assert_eq!(studio(&browser, "motion.kind"), "edit");
     assert_eq!(studio(&browser, "motion.source"), composed);
     assert_eq!(studio(&browser, "motion.span"), json!([20, 40]));
+
+    // Continue the edited motion to 7 s.
+    browser.type_into("extend-to", "7");
+    browser.type_into("extend-prompt", "a person runs forward");
+    click_for_new_motion(&browser, "extend", "a continued motion arrives");
+    assert_eq!(studio(&browser, "motion.kind"), "extend");
+    assert_eq!(studio(&browser, "motion.frames"), 140);
 
     // Download the BVH by its link, as a person clicks it.
     browser.click("download-motion-bvh");
@@ -148,7 +151,7 @@ fn a_person_generates_watches_composes_edits_and_downloads_in_chromium() {
         std::thread::sleep(Duration::from_millis(100));
     };
     let bvh = bvh_anim::from_bytes(std::fs::read(&file).unwrap()).expect("the downloaded BVH parses");
-    assert_eq!(bvh.frames().count(), 100);
+    assert_eq!(bvh.frames().count(), 140);
     let name = file.file_name().unwrap().to_string_lossy().into_owned();
     assert!(name.starts_with("m2dm-") && name.ends_with("motion.bvh"), "{name}");
     assert!(studio(&browser, "lastError").is_null());

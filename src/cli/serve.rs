@@ -88,6 +88,10 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         .context("cannot start the HTTP threads")?;
     let listener =
         runtime.block_on(tokio::net::TcpListener::bind(addr)).with_context(|| format!("cannot listen on {addr}"))?;
+    let shutdown = {
+        let _entered = runtime.enter();
+        m2dm_studio::server::shutdown_signal().context("cannot install the SIGINT/SIGTERM handlers")?
+    };
     let bound = listener.local_addr().context("the listening address")?;
     if !bound.ip().is_loopback() && args.token.is_none() {
         eprintln!(
@@ -103,7 +107,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     std::io::stdout().flush().context("stdout")?;
     let server = std::thread::Builder::new()
         .name("m2dm-http-main".into())
-        .spawn(move || runtime.block_on(m2dm_studio::serve(listener, studio, m2dm_studio::server::shutdown_signal())))
+        .spawn(move || runtime.block_on(m2dm_studio::serve(listener, studio, shutdown)))
         .context("cannot start the server thread")?;
     // Returns when the server has stopped and dropped its handle of the queue.
     worker.run(&generator, &store);

@@ -60,6 +60,7 @@ function setBusy(busy) {
   studio.busy = busy;
   for (const id of ["generate", "compose", "add-segment"]) $(id).disabled = busy;
   $("edit").disabled = busy || !studio.motion;
+  $("extend").disabled = busy || !studio.motion;
 }
 
 // Runs one request, retrying (at most three times) when the server says it is busy.
@@ -147,6 +148,17 @@ function edit(event) {
   });
 }
 
+function extend(event) {
+  event.preventDefault();
+  if (!studio.motion) return;
+  request("Continuing", "/api/extend", {
+    source: studio.motion.id,
+    length: framesOf(Number($("extend-to").value)),
+    text: $("extend-prompt").value,
+    ...sampling(),
+  });
+}
+
 // ---- showing a motion ----
 
 function show(motion) {
@@ -159,9 +171,12 @@ function show(motion) {
   $("scrub").disabled = false;
   $("scrub").max = motion.frames - 1;
   $("edit").disabled = studio.busy;
+  $("extend").disabled = studio.busy;
   const seconds = motion.frames / motion.fps;
   $("span-end").max = seconds;
   $("span-start").max = seconds;
+  $("extend-to").min = (motion.frames + studio.info.rate) / motion.fps;
+  if (Number($("extend-to").value) * motion.fps <= motion.frames) $("extend-to").value = (motion.frames / motion.fps + 2).toFixed(1);
   const downloads = $("downloads");
   downloads.innerHTML = "";
   const labels = { "motion.bvh": "BVH", "motion.glb": "GLB", "motion.gif": "GIF", "features.npy": "features.npy", "joints.npy": "joints.npy" };
@@ -351,6 +366,7 @@ async function start() {
   $("generate-form").addEventListener("submit", generate);
   $("compose-form").addEventListener("submit", compose);
   $("edit-form").addEventListener("submit", edit);
+  $("extend-form").addEventListener("submit", extend);
   $("add-segment").addEventListener("click", () => addSegment("a person jumps", 2));
   $("free-length").addEventListener("change", () => { $("length").disabled = $("free-length").checked; });
   $("random-seed").addEventListener("click", () => { $("seed").value = Math.floor(Math.random() * 1e9); });

@@ -100,6 +100,28 @@ pub struct EditRequest {
     pub guidance: Option<f32>,
 }
 
+/// `POST /api/extend`: a stored motion continued to `length` frames with motion from `text`, its frames kept.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtendRequest {
+    /// The id of the motion to continue.
+    pub source: String,
+    /// Frames of the whole continued motion (a multiple of the rate, longer than the source; at most the
+    /// composed-motion limit).
+    pub length: usize,
+    /// What the new frames should show.
+    pub text: String,
+    /// Seed (default 0).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Reverse steps.
+    #[serde(default)]
+    pub steps: Option<usize>,
+    /// Guidance scale.
+    #[serde(default)]
+    pub guidance: Option<f32>,
+}
+
 /// `POST /api/compose`: one motion from prompts one after another.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -234,6 +256,22 @@ impl EditRequest {
     }
 }
 
+impl ExtendRequest {
+    /// The task and its sampling settings. Whether the length is past the source's is the library's check, when
+    /// the source is read.
+    ///
+    /// # Errors
+    /// A 400 naming the field: a source that is not a motion id, a length off the rate or past the limit, text,
+    /// steps or guidance.
+    pub fn check(self, info: &ModelInfo, limits: &Limits) -> Result<(Task, Sampling), ApiError> {
+        let source = MotionId::parse(&self.source).ok_or_else(|| bad("source is not a motion id"))?;
+        let frames = info.frames("length", self.length, limits.max_compose_frames)?;
+        let text = info.text("text", &self.text, limits)?;
+        let sampling = info.sampling(self.steps, self.guidance, limits)?;
+        Ok((Task::Extend { source, frames, text, seed: self.seed.unwrap_or(0) }, sampling))
+    }
+}
+
 impl ComposeRequest {
     /// The task and its sampling settings.
     ///
@@ -342,6 +380,19 @@ mod tests {
         }
         assert!(message(edit(&format!(r#"{{"source": "{id}", "span": [8, 8], "text": "a"}}"#))).contains("is empty"));
         assert!(message(edit(&format!(r#"{{"source": "{id}", "span": [2, 8], "text": "a"}}"#))).contains("multiples"));
+    }
+
+    #[test]
+    fn a_continuation_needs_a_motion_id_and_a_length_on_the_rate() {
+        let extend =
+            |json: &str| serde_json::from_str::<ExtendRequest>(json).unwrap().check(&info(), &Limits::default());
+        let id = "0123456789abcdef0123456789abcdef";
+        let (task, _) = extend(&format!(r#"{{"source": "{id}", "length": 400, "text": "a person runs"}}"#)).unwrap();
+        assert!(matches!(task, Task::Extend { frames: 400, .. }), "{task:?}");
+        let m = message(extend(&format!(r#"{{"source": "{id}", "length": 402, "text": "a"}}"#)));
+        assert!(m.starts_with("length is 402 frames"), "{m}");
+        assert!(message(extend(&format!(r#"{{"source": "{id}", "length": 1204, "text": "a"}}"#))).contains("1200"));
+        assert_eq!(message(extend(r#"{"source": "..", "length": 40, "text": "a"}"#)), "source is not a motion id");
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! `Retry-After`), so no client waits without bound. The worker takes what is waiting, up to `max_batch` jobs,
 //! and samples the `generate` jobs that share their settings (steps, guidance) as one batch
 //! ([`Generator::generate_batch`]): each still gets the motion it would get alone, since every request has its
-//! own random stream. Edits and compositions run one at a time. A job whose client has gone is skipped, and a
+//! own random stream. Edits, continuations and compositions run one at a time. A job whose client has gone is skipped, and a
 //! panic in the model fails the jobs of its batch, not the server.
 
 use std::panic::AssertUnwindSafe;
@@ -49,6 +49,17 @@ pub enum Task {
         /// The frames to regenerate.
         span: Span,
         /// Their prompt.
+        text: String,
+        /// Seed.
+        seed: u64,
+    },
+    /// A stored motion continued.
+    Extend {
+        /// The motion to continue.
+        source: MotionId,
+        /// Frames of the whole continued motion.
+        frames: usize,
+        /// The new frames' prompt.
         text: String,
         /// Seed.
         seed: u64,
@@ -273,6 +284,22 @@ fn run_one<B: Backend>(
                 source: Some(source.to_string()),
                 span: Some([span.start, span.end]),
                 ..params("edit", text, seed, sampling, &motion, captions)
+            };
+            store_motion(generator, store, motion, params, None)
+        }
+        Task::Extend { source, frames, text, seed } => {
+            let features = store.features(source, generator.layout().dim())?;
+            let kept = store.params(source)?;
+            let motion =
+                generator.extend(&features, frames, &text, &sample_config(sampling, seed)).map_err(pipeline)?;
+            // The frames kept are the source's whole tokens.
+            let prefix = features.frames() / generator.rate() * generator.rate();
+            let mut captions: Vec<(usize, String)> = kept.captions.into_iter().filter(|c| c.0 < prefix).collect();
+            captions.push((prefix, text.clone()));
+            let params = Params {
+                source: Some(source.to_string()),
+                span: Some([prefix, frames]),
+                ..params("extend", text, seed, sampling, &motion, captions)
             };
             store_motion(generator, store, motion, params, None)
         }

@@ -27,9 +27,11 @@
 //! let studio = Arc::new(Studio { engine, store: Arc::clone(&store), info, limits, queue: 64, token: None });
 //! let runtime = tokio::runtime::Runtime::new()?;
 //! let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:8080"))?;
-//! let server = std::thread::spawn(move || {
-//!     runtime.block_on(m2dm_studio::serve(listener, studio, m2dm_studio::server::shutdown_signal()))
-//! });
+//! let shutdown = {
+//!     let _entered = runtime.enter();
+//!     m2dm_studio::server::shutdown_signal()?
+//! };
+//! let server = std::thread::spawn(move || runtime.block_on(m2dm_studio::serve(listener, studio, shutdown)));
 //! worker.run(&generator, &store); // until the server stops
 //! server.join().expect("the server thread")?;
 //! # Ok(())

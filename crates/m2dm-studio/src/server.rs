@@ -6,12 +6,13 @@
 //! | `GET /api/health` | the model, the queue and the store |
 //! | `POST /api/generate` | [`GenerateRequest`] → a motion |
 //! | `POST /api/edit` | [`EditRequest`] → a motion |
+//! | `POST /api/extend` | [`ExtendRequest`] → a motion |
 //! | `POST /api/compose` | [`ComposeRequest`] → a motion with its `segments` |
 //! | `GET /api/motions/{id}/{file}` | a stored motion as one of [`Download`]'s files |
 //!
 //! A motion comes back as `{"id", "kind", "text", "fps", "frames", "joints": [[[x, y, z] × J] × frames],
 //! "tokens", "captions": [[first frame, caption]], "seed", "steps", "guidance", "downloads": {...}}`, plus
-//! `segments` for a composed motion and `source`/`span` for an edit. Every failure is a status with
+//! `segments` for a composed motion and `source`/`span` for an edit or a continuation. Every failure is a status with
 //! `{"error": "..."}` ([`ApiError`]).
 
 use std::future::Future;
@@ -26,7 +27,7 @@ use axum::routing::{get, post};
 use serde::de::DeserializeOwned;
 use serde_json::{Value, json};
 
-use crate::api::{ComposeRequest, EditRequest, GenerateRequest, Limits, ModelInfo};
+use crate::api::{ComposeRequest, EditRequest, ExtendRequest, GenerateRequest, Limits, ModelInfo};
 use crate::engine::{Engine, Made, Sampling, Task};
 use crate::error::ApiError;
 use crate::page;
@@ -55,6 +56,7 @@ pub fn router(studio: Arc<Studio>) -> Router {
         .route("/api/health", get(health))
         .route("/api/generate", post(generate))
         .route("/api/edit", post(edit))
+        .route("/api/extend", post(extend))
         .route("/api/compose", post(compose))
         .route("/api/motions/{id}/{file}", get(download))
         .route_layer(axum::middleware::from_fn_with_state(Arc::clone(&studio), require_token));
@@ -111,24 +113,34 @@ pub async fn serve(
     axum::serve(listener, router(studio)).with_graceful_shutdown(shutdown).await
 }
 
-/// Completes on SIGINT (Ctrl-C) or SIGTERM.
-pub async fn shutdown_signal() {
-    let interrupt = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut signal) => drop(signal.recv().await),
-            Err(_) => std::future::pending::<()>().await,
+/// A future that completes on SIGINT (Ctrl-C) or SIGTERM. The handlers are installed now, within a tokio runtime,
+/// not when the future is first polled: a signal that comes at once (a test, a supervisor) already finds them and
+/// stops the server cleanly instead of killing the process.
+///
+/// # Errors
+/// The handlers cannot be installed.
+#[cfg(unix)]
+pub fn shutdown_signal() -> std::io::Result<impl Future<Output = ()> + Send + 'static> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut interrupt = signal(SignalKind::interrupt())?;
+    let mut terminate = signal(SignalKind::terminate())?;
+    Ok(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {},
+            _ = terminate.recv() => {},
         }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = interrupt => {},
-        () = terminate => {},
-    }
+    })
+}
+
+/// A future that completes on Ctrl-C.
+///
+/// # Errors
+/// None here; the signature is the Unix one's.
+#[cfg(not(unix))]
+pub fn shutdown_signal() -> std::io::Result<impl Future<Output = ()> + Send + 'static> {
+    Ok(async {
+        let _ = tokio::signal::ctrl_c().await;
+    })
 }
 
 async fn health(State(studio): State<Arc<Studio>>) -> Response {
@@ -152,13 +164,18 @@ async fn health(State(studio): State<Arc<Studio>>) -> Response {
     .into_response()
 }
 
+/// Bodies up to this size are read to their end even when over the limit, so the 413 reaches the client: a
+/// server that closes a connection with unread data resets it, and the client loses the answer.
+const DRAIN_BYTES: usize = 1 << 20;
+
 /// The body as a request of type `T`: 413 past the limit, 400 for what is not such a JSON object.
 async fn read_json<T: DeserializeOwned>(headers: &HeaderMap, body: Body, limit: usize) -> Result<T, ApiError> {
     let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse().ok());
-    if declared.is_some_and(|n: usize| n > limit) {
+    let read_to = if declared.is_some_and(|n: usize| n > DRAIN_BYTES) { limit } else { DRAIN_BYTES };
+    let bytes: Bytes = axum::body::to_bytes(body, read_to).await.map_err(|_| ApiError::too_large(limit))?;
+    if bytes.len() > limit {
         return Err(ApiError::too_large(limit));
     }
-    let bytes: Bytes = axum::body::to_bytes(body, limit).await.map_err(|_| ApiError::too_large(limit))?;
     let invalid = |e: serde_json::Error| ApiError::bad_request(format!("the body is not a valid request: {e}"));
     let value: Value = serde_json::from_slice(&bytes).map_err(invalid)?;
     // serde would read a struct from an array of its fields too; a request is an object.
@@ -183,12 +200,23 @@ async fn generate(State(studio): State<Arc<Studio>>, headers: HeaderMap, body: B
 async fn edit(State(studio): State<Arc<Studio>>, headers: HeaderMap, body: Body) -> Result<Response, ApiError> {
     let request: EditRequest = read_json(&headers, body, studio.limits.max_body_bytes).await?;
     let checked = request.check(&studio.info, &studio.limits)?;
-    if let Task::Edit { source, .. } = &checked.0
+    run_on_source(&studio, checked).await
+}
+
+async fn extend(State(studio): State<Arc<Studio>>, headers: HeaderMap, body: Body) -> Result<Response, ApiError> {
+    let request: ExtendRequest = read_json(&headers, body, studio.limits.max_body_bytes).await?;
+    let checked = request.check(&studio.info, &studio.limits)?;
+    run_on_source(&studio, checked).await
+}
+
+/// [`run`] for a task on a stored motion: 404 before queueing when the motion is not stored.
+async fn run_on_source(studio: &Studio, checked: (Task, Sampling)) -> Result<Response, ApiError> {
+    if let Task::Edit { source, .. } | Task::Extend { source, .. } = &checked.0
         && !studio.store.contains(*source)
     {
         return Err(ApiError::not_found(format!("no motion {source}: it never existed or was removed to make room")));
     }
-    run(&studio, checked).await
+    run(studio, checked).await
 }
 
 async fn compose(State(studio): State<Arc<Studio>>, headers: HeaderMap, body: Body) -> Result<Response, ApiError> {

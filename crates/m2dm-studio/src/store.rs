@@ -106,7 +106,7 @@ impl Download {
 pub struct Params {
     /// `m2dm serve`.
     pub generator: String,
-    /// `generate`, `edit` or `compose`.
+    /// `generate`, `edit`, `extend` or `compose`.
     pub kind: String,
     /// The prompt (a composed motion's prompts joined by ` / `).
     pub text: String,
@@ -118,10 +118,10 @@ pub struct Params {
     pub guidance: f32,
     /// Frames.
     pub frames: usize,
-    /// The motion an edit started from.
+    /// The motion an edit or a continuation started from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
-    /// The frames an edit regenerated, `[start, end]`.
+    /// The frames an edit regenerated or a continuation added, `[start, end]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub span: Option<[usize; 2]>,
     /// The caption from each frame on, `(first frame, caption)`: the GIF's titles and the page's.
