@@ -71,7 +71,7 @@ pub enum Command {
     /// Per-code priorities (paper §3.3): static from token frequencies, dynamic from a masking agent; plots.
     #[command(subcommand)]
     Priority(priority::PriorityCommand),
-    /// m2dm studio: a web page and a JSON API to generate, edit, compose, watch and download motion
+    /// m2dm studio: a web page and a JSON API to generate, edit, continue, compose, watch and download motion
     /// (http://127.0.0.1:8080/ by default).
     Serve(serve::ServeArgs),
     /// The whole pipeline on the built-in synthetic data: data, VQ-VAE, priorities, two denoisers, evaluator,

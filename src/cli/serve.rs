@@ -23,8 +23,7 @@ pub struct ServeArgs {
     /// The diffusion run to serve. Default: $M2DM_MODEL, else the shipped model.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Address to listen on. Anything but loopback lets other machines in, and the server has no
-    /// authentication.
+    /// Address to listen on. Anything but loopback lets other machines in: give --token too.
     #[arg(long, default_value = "127.0.0.1")]
     pub host: String,
     /// Port (0: any free port; the URL printed says which).
