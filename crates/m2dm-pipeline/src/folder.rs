@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use burn::tensor::backend::Backend;
-use m2dm_core::{Features, npy};
+use m2dm_core::{Features, Joints, npy};
 use m2dm_motion_io::export::names::RigNames;
 use m2dm_motion_io::export::{bvh, gltf, render};
 use serde::Serialize;
@@ -101,6 +101,63 @@ pub struct Exports {
     pub rig: RigNames,
 }
 
+impl Default for Exports {
+    /// The command line's defaults: a 480-pixel GIF, t2m joint names.
+    fn default() -> Exports {
+        Exports { gif_size: render::RenderOptions::default().size, rig: RigNames::T2m }
+    }
+}
+
+/// The animation files a generation folder holds beside its arrays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Animation {
+    /// `motion.bvh`.
+    Bvh,
+    /// `motion.glb`.
+    Glb,
+    /// `motion.gif`.
+    Gif,
+}
+
+impl Animation {
+    /// All three.
+    pub const ALL: [Animation; 3] = [Animation::Bvh, Animation::Glb, Animation::Gif];
+
+    /// Its file name in the folder.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            Animation::Bvh => "motion.bvh",
+            Animation::Glb => "motion.glb",
+            Animation::Gif => "motion.gif",
+        }
+    }
+}
+
+/// Writes one animation file of `joints` (at `fps`) into `dir`, as `exports` says; `titles` caption the GIF.
+///
+/// # Errors
+/// A file that cannot be written, captions out of order.
+pub fn write_animation(
+    dir: &Path,
+    animation: Animation,
+    joints: &Joints,
+    fps: f32,
+    exports: Exports,
+    titles: &[(usize, String)],
+) -> Result<()> {
+    let (fps, rig, path) = (f64::from(fps), exports.rig, dir.join(animation.file_name()));
+    match animation {
+        Animation::Bvh => bvh::write_bvh(&path, joints, &bvh::BvhOptions { fps, names: rig, ..Default::default() })?,
+        Animation::Glb => gltf::write_glb(&path, joints, &gltf::GltfOptions { fps, names: rig })?,
+        Animation::Gif => {
+            let options =
+                render::RenderOptions { fps, titles: titles.to_vec(), size: exports.gif_size, ..Default::default() };
+            render::render_gif(&path, joints, &options)?;
+        }
+    }
+    Ok(())
+}
+
 /// Writes one motion's files into `dir` (created if missing): features, joints, tokens and `params`, and with
 /// `exports` the BVH, the glTF binary and a GIF captioned with `titles` (`(first frame, caption)`).
 ///
@@ -128,12 +185,10 @@ pub fn write_motion<B: Backend>(
     };
     write_json(&dir.join("tokens.json"), &tokens)?;
     write_json(&dir.join("params.json"), params)?;
-    if let Some(Exports { gif_size, rig }) = exports {
-        let fps = f64::from(generator.layout().fps);
-        bvh::write_bvh(&dir.join("motion.bvh"), &joints, &bvh::BvhOptions { fps, names: rig, ..Default::default() })?;
-        gltf::write_glb(&dir.join("motion.glb"), &joints, &gltf::GltfOptions { fps, names: rig })?;
-        let options = render::RenderOptions { fps, titles, size: gif_size, ..Default::default() };
-        render::render_gif(&dir.join("motion.gif"), &joints, &options)?;
+    if let Some(exports) = exports {
+        for animation in Animation::ALL {
+            write_animation(dir, animation, &joints, generator.layout().fps, exports, &titles)?;
+        }
     }
     Ok(())
 }

@@ -12,8 +12,8 @@ use std::sync::Mutex;
 
 use burn::tensor::backend::Backend;
 use m2dm_core::{Features, npy};
-use m2dm_motion_io::export::{bvh, gltf, render};
-use m2dm_pipeline::{Generator, Motion, folder};
+use m2dm_pipeline::folder::{self, Animation, Exports};
+use m2dm_pipeline::{Generator, Motion};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ApiError;
@@ -286,18 +286,15 @@ impl Store {
             return Ok(path);
         }
         let failed = |e: &dyn std::fmt::Display| ApiError::internal(format!("cannot make {}: {e}", download.name()));
-        let joints = npy::read_joints(&dir.join("joints.npy"), joints).map_err(|e| failed(&e))?;
-        let fps = f64::from(fps);
-        match download {
-            Download::Bvh => bvh::write_bvh(&path, &joints, &bvh::BvhOptions { fps, ..Default::default() }),
-            Download::Glb => gltf::write_glb(&path, &joints, &gltf::GltfOptions { fps, ..Default::default() }),
-            Download::Gif => {
-                let titles = self.params(id)?.captions;
-                render::render_gif(&path, &joints, &render::RenderOptions { fps, titles, ..Default::default() })
-            }
+        let animation = match download {
+            Download::Bvh => Animation::Bvh,
+            Download::Glb => Animation::Glb,
+            Download::Gif => Animation::Gif,
             Download::Features | Download::Joints => return Err(failed(&"the file is missing")),
-        }
-        .map_err(|e| failed(&e))?;
+        };
+        let joints = npy::read_joints(&dir.join("joints.npy"), joints).map_err(|e| failed(&e))?;
+        let titles = if animation == Animation::Gif { self.params(id)?.captions } else { Vec::new() };
+        folder::write_animation(&dir, animation, &joints, fps, Exports::default(), &titles).map_err(|e| failed(&e))?;
         Ok(path)
     }
 }
