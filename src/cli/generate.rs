@@ -14,7 +14,7 @@ use clap::Args;
 use m2dm_core::Features;
 use m2dm_pipeline::bundle::model_dir;
 use m2dm_pipeline::folder::{GENERATORS, read_source, source_caption};
-use m2dm_pipeline::{Generator, SampleConfig, Span};
+use m2dm_pipeline::{Generator, SampleConfig, Span, continued_captions, edited_captions};
 use serde::Serialize;
 
 use crate::backend::{self, Backend};
@@ -137,11 +137,12 @@ pub(crate) fn write_samples(generator: &Generator<Backend>, args: &GenerateArgs)
         _ => None,
     };
     let titles = match (&mode, source, prefix_frames) {
-        (Mode::Edit { span, .. }, Some(path), _) => {
-            let kept = source_caption(path);
-            vec![(0, kept.clone()), (span.start, args.text.clone()), (span.end, kept)]
+        (Mode::Edit { span, source: features }, Some(path), _) => {
+            edited_captions(&[(0, source_caption(path))], *span, &args.text, features.frames())
         }
-        (Mode::Continue { .. }, Some(path), Some(kept)) => vec![(0, source_caption(path)), (kept, args.text.clone())],
+        (Mode::Continue { .. }, Some(path), Some(kept)) => {
+            continued_captions(&[(0, source_caption(path))], kept, &args.text)
+        }
         _ => vec![(0, args.text.clone())],
     };
     let mut sampled_in = 0.0;

@@ -130,6 +130,32 @@ pub fn parse_segment(s: &str, fps: f32, rate: usize) -> std::result::Result<Segm
     })
 }
 
+/// The captions of a motion whose frames `span` were regenerated from `text` (`(first frame, caption)` in frame
+/// order, as a GIF's titles): the source's before the span, `text` over it, and after it the caption that was
+/// running at the span's end (unless one of the source's starts exactly there) and the source's later ones.
+/// `frames` is the motion's length.
+pub fn edited_captions(source: &[(usize, String)], span: Span, text: &str, frames: usize) -> Vec<(usize, String)> {
+    let mut captions: Vec<(usize, String)> = source.iter().filter(|c| c.0 < span.start).cloned().collect();
+    captions.push((span.start, text.to_owned()));
+    let restarts = source.iter().any(|c| c.0 == span.end);
+    if span.end < frames
+        && !restarts
+        && let Some(running) = source.iter().rev().find(|c| c.0 < span.end)
+    {
+        captions.push((span.end, running.1.clone()));
+    }
+    captions.extend(source.iter().filter(|c| c.0 >= span.end).cloned());
+    captions
+}
+
+/// The captions of a motion continued from its first `prefix` frames with `text`: the source's before `prefix`,
+/// then `text`.
+pub fn continued_captions(source: &[(usize, String)], prefix: usize, text: &str) -> Vec<(usize, String)> {
+    let mut captions: Vec<(usize, String)> = source.iter().filter(|c| c.0 < prefix).cloned().collect();
+    captions.push((prefix, text.to_owned()));
+    captions
+}
+
 /// A timeline file: `[[segments]]` tables, each with `text` and `length` (a string as [`parse_length`] reads, or a
 /// number of frames).
 ///
@@ -261,8 +287,6 @@ impl<B: Backend> Generator<B> {
         }
         if end < source.frames() {
             smooth_seam(&mut features, end, end.saturating_sub(SEAM_FRAMES).max(first)..end);
-        }
-        if span.end < source.frames() {
             keep_path(&mut features, source, span, &self.layout());
         }
         let mut all = tokens;
@@ -486,8 +510,8 @@ fn smooth_seam(features: &mut Features, seam: usize, free: std::ops::Range<usize
     if n == 0 || frames < 3 {
         return;
     }
-    // Rows of the second differences whose stencil touches a free frame.
-    let centres: Vec<usize> = (free.start.max(1) - 1..(free.end + 1).min(frames - 1)).filter(|&t| t >= 1).collect();
+    // Rows of the second differences whose stencil touches a free frame (centres 1..frames − 1).
+    let centres = free.start.saturating_sub(1).max(1)..(free.end + 1).min(frames - 1);
     let lambda: Vec<f64> = free
         .clone()
         .map(|t| {
@@ -501,7 +525,7 @@ fn smooth_seam(features: &mut Features, seam: usize, free: std::ops::Range<usize
         a[i * n + i] += l;
     }
     let stencil = |t: usize| [(t - 1, 1.0f64), (t, -2.0), (t + 1, 1.0)];
-    for &t in &centres {
+    for t in centres.clone() {
         let cols: Vec<(usize, f64)> =
             stencil(t).into_iter().filter(|(u, _)| free.contains(u)).map(|(u, w)| (u - free.start, w)).collect();
         for &(i, wi) in &cols {
@@ -510,8 +534,6 @@ fn smooth_seam(features: &mut Features, seam: usize, free: std::ops::Range<usize
             }
         }
     }
-    let original = features.clone();
-    let y = |t: usize, c: usize| f64::from(original.data[t * dim + c]);
     // Cholesky factor of A (symmetric positive definite: Λ > 0).
     let mut l = vec![0.0f64; n * n];
     for i in 0..n {
@@ -522,10 +544,12 @@ fn smooth_seam(features: &mut Features, seam: usize, free: std::ops::Range<usize
         }
     }
     for c in 0..dim {
+        // Channel c is read before it is written, and the others are not touched, so no copy is needed.
+        let y = |t: usize| f64::from(features.data[t * dim + c]);
         // b = Λy − Mᵀ(the held frames' part of each row).
-        let mut b: Vec<f64> = free.clone().zip(&lambda).map(|(t, l)| l * y(t, c)).collect();
-        for &t in &centres {
-            let held: f64 = stencil(t).into_iter().filter(|(u, _)| !free.contains(u)).map(|(u, w)| w * y(u, c)).sum();
+        let mut b: Vec<f64> = free.clone().zip(&lambda).map(|(t, l)| l * y(t)).collect();
+        for t in centres.clone() {
+            let held: f64 = stencil(t).into_iter().filter(|(u, _)| !free.contains(u)).map(|(u, w)| w * y(u)).sum();
             for (u, w) in stencil(t) {
                 if free.contains(&u) {
                     b[u - free.start] -= w * held;
@@ -657,6 +681,19 @@ mod tests {
         for (a, b) in smoothed.data.iter().zip(&line.data) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
+    }
+
+    #[test]
+    fn captions_follow_an_edit_and_a_continuation() {
+        let c = |v: &[(usize, &str)]| v.iter().map(|(f, t)| (*f, (*t).to_owned())).collect::<Vec<_>>();
+        let source = c(&[(0, "walk"), (60, "jump"), (100, "sit")]);
+        let edit = |start, end| edited_captions(&source, Span { start, end }, "wave", 160);
+        assert_eq!(edit(40, 80), c(&[(0, "walk"), (40, "wave"), (80, "jump"), (100, "sit")]));
+        assert_eq!(edit(0, 40), c(&[(0, "wave"), (40, "walk"), (60, "jump"), (100, "sit")]));
+        // A caption of the source that starts where the span ends is the one that runs on.
+        assert_eq!(edit(40, 60), c(&[(0, "walk"), (40, "wave"), (60, "jump"), (100, "sit")]));
+        assert_eq!(edit(120, 160), c(&[(0, "walk"), (60, "jump"), (100, "sit"), (120, "wave")]));
+        assert_eq!(continued_captions(&source, 80, "run"), c(&[(0, "walk"), (60, "jump"), (80, "run")]));
     }
 
     #[test]

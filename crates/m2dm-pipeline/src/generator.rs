@@ -200,11 +200,11 @@ impl<B: Backend> Generator<B> {
         if !batch.is_empty() {
             let sampled = self.sample_seeded(&batch, &seeds, config)?;
             let mut decode = Vec::new();
-            for (s, &row) in sampled.iter().zip(&rows) {
+            for (s, &row) in sampled.into_iter().zip(&rows) {
                 if s.tokens.is_empty() {
                     out[row] = Some(Err(Error::NoTokens { text: requests[row].0.clone() }));
                 } else {
-                    decode.push((row, s.clone()));
+                    decode.push((row, s));
                 }
             }
             // Decoded in batches of one length: padding a shorter motion would change its last frames (the

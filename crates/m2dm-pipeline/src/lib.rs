@@ -33,7 +33,10 @@ pub mod generator;
 pub mod protocol;
 pub mod training;
 
-pub use edit::{Composed, Segment, Span, TimelineSegment, parse_length, parse_segment, read_timeline};
+pub use edit::{
+    Composed, Segment, Span, TimelineSegment, continued_captions, edited_captions, parse_length, parse_segment,
+    read_timeline,
+};
 pub use error::{Error, Result};
 pub use generator::{Generator, Motion};
 pub use m2dm_diffusion::sample::SampleConfig;

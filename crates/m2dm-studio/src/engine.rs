@@ -15,7 +15,9 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::time::Instant;
 
 use burn::tensor::backend::Backend;
-use m2dm_pipeline::{Generator, Motion, SampleConfig, Segment, Span, TimelineSegment};
+use m2dm_pipeline::{
+    Generator, Motion, SampleConfig, Segment, Span, TimelineSegment, continued_captions, edited_captions,
+};
 use tokio::sync::oneshot;
 
 use crate::error::ApiError;
@@ -269,17 +271,7 @@ fn run_one<B: Backend>(
             let features = store.features(source, generator.layout().dim())?;
             let kept = store.params(source)?;
             let motion = generator.edit(&features, span, &text, &sample_config(sampling, seed)).map_err(pipeline)?;
-            let mut captions: Vec<(usize, String)> =
-                kept.captions.iter().filter(|c| c.0 < span.start).cloned().collect();
-            let resumed = kept.captions.iter().rev().find(|c| c.0 < span.end).map(|c| c.1.clone());
-            captions.push((span.start, text.clone()));
-            if span.end < motion.frames()
-                && let Some(caption) = resumed
-            {
-                captions.push((span.end, caption));
-            }
-            captions.extend(kept.captions.iter().filter(|c| c.0 >= span.end).cloned());
-            captions.dedup_by(|b, a| a.0 == b.0);
+            let captions = edited_captions(&kept.captions, span, &text, motion.frames());
             let params = Params {
                 source: Some(source.to_string()),
                 span: Some([span.start, span.end]),
@@ -294,8 +286,7 @@ fn run_one<B: Backend>(
                 generator.extend(&features, frames, &text, &sample_config(sampling, seed)).map_err(pipeline)?;
             // The frames kept are the source's whole tokens.
             let prefix = features.frames() / generator.rate() * generator.rate();
-            let mut captions: Vec<(usize, String)> = kept.captions.into_iter().filter(|c| c.0 < prefix).collect();
-            captions.push((prefix, text.clone()));
+            let captions = continued_captions(&kept.captions, prefix, &text);
             let params = Params {
                 source: Some(source.to_string()),
                 span: Some([prefix, frames]),
