@@ -24,8 +24,8 @@ fn max_abs_diff(a: &[Vec<[f64; 3]>], b: &[Vec<[f64; 3]>]) -> f64 {
 #[test]
 fn the_api_generates_edits_composes_and_downloads() {
     let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server = Server::start(&["--store", store.to_str().unwrap()]);
+    let server = Server::with_store(&[]);
+    let store = &server.store;
     let http = agent(TIMEOUT);
     let url = |path: &str| format!("{}{path}", server.url);
 
@@ -144,16 +144,14 @@ fn the_api_generates_edits_composes_and_downloads() {
 
 #[test]
 fn bad_requests_are_4xx_with_a_one_line_json_error_and_downloads_stay_in_the_store() {
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server = Server::start(&["--store", store.to_str().unwrap()]);
+    let server = Server::with_store(&[]);
     let http = agent(TIMEOUT);
     let url = |path: &str| format!("{}{path}", server.url);
     let made = post_json(&http, &url("api/generate"), &json!({"text": "a person walks", "length": 40, "steps": 2}));
     assert_eq!(made.status, 200);
     let id = made.json()["id"].as_str().unwrap().to_owned();
     // A file beside the store that no download may reach.
-    std::fs::write(tmp.path().join("secret.txt"), b"secret").unwrap();
+    std::fs::write(server.store.parent().unwrap().join("secret.txt"), b"secret").unwrap();
 
     let long = "a".repeat(1001);
     let big = vec![b' '; 70_000];
@@ -255,9 +253,7 @@ fn bad_requests_are_4xx_with_a_one_line_json_error_and_downloads_stay_in_the_sto
 
 #[test]
 fn a_full_queue_answers_503_with_retry_after_and_never_hangs() {
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server = Server::start(&["--store", store.to_str().unwrap(), "--queue", "1", "--max-batch", "1"]);
+    let server = Server::with_store(&["--queue", "1", "--max-batch", "1"]);
     let url = format!("{}api/generate", server.url);
     let started = Instant::now();
     let answers: Vec<(u16, Option<String>)> = std::thread::scope(|scope| {
@@ -361,9 +357,7 @@ fn sigint_and_sigterm_finish_the_requests_in_flight_and_exit_cleanly() {
 
 #[test]
 fn a_host_other_than_loopback_is_warned_about() {
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server = Server::start(&["--host", "0.0.0.0", "--store", store.to_str().unwrap()]);
+    let server = Server::with_store(&["--host", "0.0.0.0"]);
     let started = Instant::now();
     let mut lines = Vec::new();
     while !lines.iter().any(|l: &String| l.contains("no authentication")) {
@@ -376,9 +370,7 @@ fn a_host_other_than_loopback_is_warned_about() {
 
 #[test]
 fn a_token_guards_the_api_and_not_the_page() {
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server = Server::start(&["--store", store.to_str().unwrap(), "--token", "s3cret-Token"]);
+    let server = Server::with_store(&["--token", "s3cret-Token"]);
     let http = agent(TIMEOUT);
     let url = |path: &str| format!("{}{path}", server.url);
     assert_eq!(get(&http, &url("")).status, 200, "the page is public");

@@ -41,10 +41,7 @@ fn thirty_two_clients_are_all_answered() {
 
 fn load(clients: usize, total: usize, steps: usize) {
     let max_batch = env_or("M2DM_LOAD_MAX_BATCH", 16).to_string();
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    let server =
-        Server::start(&["--store", store.to_str().unwrap(), "--max-batch", &max_batch, "--max-motions", "100"]);
+    let server = Server::with_store(&["--max-batch", &max_batch, "--max-motions", "100"]);
     let url = format!("{}api/generate", server.url);
     let pid = server.pid();
     let prompts = ["a person walks forward", "a person jumps", "a man waves his hand", "a person sits down"];
@@ -112,6 +109,6 @@ fn load(clients: usize, total: usize, steps: usize) {
     // a full batch) is what it holds at the end, give or take allocator slack.
     let (warm, end) = (rss[1].1, rss[rss.len() - 1].1);
     assert!(end <= warm + (warm / 4).max(48 << 20), "RSS grew from {} MiB to {} MiB", mib(warm), mib(end));
-    let folders = std::fs::read_dir(&store).unwrap().flatten().filter(|e| e.path().is_dir()).count();
+    let folders = std::fs::read_dir(&server.store).unwrap().flatten().filter(|e| e.path().is_dir()).count();
     assert!(folders <= 100, "the store holds at most --max-motions: {folders}");
 }

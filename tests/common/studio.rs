@@ -12,6 +12,9 @@ use serde_json::Value;
 pub struct Server {
     /// The process.
     pub child: Child,
+    /// The `--store` of [`Server::with_store`], in a temporary folder of its own (removed when dropped).
+    pub store: PathBuf,
+    _tmp: Option<tempfile::TempDir>,
     /// `http://127.0.0.1:PORT/`.
     pub url: String,
     /// What the server wrote on stderr, line by line, as it comes.
@@ -48,7 +51,19 @@ impl Server {
             }
         });
         let url = url_rx.recv_timeout(Duration::from_secs(60)).expect("m2dm serve prints its URL within 60 s");
-        Server { child, url, stderr }
+        Server { child, url, stderr, store: PathBuf::new(), _tmp: None }
+    }
+
+    /// [`start`](Self::start) with `--store` a new folder `store` in a temporary folder of the server's own.
+    pub fn with_store(args: &[&str]) -> Server {
+        let tmp = tempfile::tempdir().expect("a temporary folder");
+        let store = tmp.path().join("store");
+        let mut all = vec!["--store", store.to_str().expect("a UTF-8 path")];
+        all.extend_from_slice(args);
+        let mut server = Server::start(&all);
+        server.store = store;
+        server._tmp = Some(tmp);
+        server
     }
 
     /// The process id.
@@ -170,9 +185,4 @@ pub fn joints(motion: &Value) -> Vec<Vec<[f64; 3]>> {
                 .collect()
         })
         .collect()
-}
-
-/// A fresh folder for a server's store, inside `tmp`.
-pub fn store_in(tmp: &tempfile::TempDir) -> PathBuf {
-    tmp.path().join("store")
 }
