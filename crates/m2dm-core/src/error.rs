@@ -66,6 +66,10 @@ pub enum Error {
         /// Why.
         problem: String,
     },
+    /// The workers of a data-parallel run could not exchange what they share (gradients, figures), or one of
+    /// them failed.
+    #[error("data-parallel training: {0}")]
+    Collective(String),
 }
 
 impl Error {

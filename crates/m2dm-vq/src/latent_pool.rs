@@ -40,11 +40,17 @@ impl LatentPool {
 
     /// Adds the latents of the valid tokens of `out` not already held.
     pub(crate) fn add<B: Backend>(&mut self, out: &VqOutput<B>) {
-        let [batch, tokens, d] = out.latents.dims();
+        let [_, tokens, d] = out.latents.dims();
         debug_assert_eq!(d, self.dim);
         let values: Vec<f32> = out.latents.clone().into_data().iter::<f32>().collect();
-        for b in 0..batch {
-            for t in 0..out.token_lengths[b].min(tokens) {
+        self.add_values(&values, tokens, &out.token_lengths);
+    }
+
+    /// Adds the valid latents of `[batch, tokens, dim]` row-major `values`, `token_lengths[b]` of item `b`.
+    pub(crate) fn add_values(&mut self, values: &[f32], tokens: usize, token_lengths: &[usize]) {
+        let d = self.dim;
+        for (b, &len) in token_lengths.iter().enumerate() {
+            for t in 0..len.min(tokens) {
                 self.add_row(&values[(b * tokens + t) * d..][..d]);
             }
         }

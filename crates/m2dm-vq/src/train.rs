@@ -17,7 +17,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use burn::module::AutodiffModule;
+use burn::module::{AutodiffModule, Module};
 use burn::optim::AdamConfig;
 use burn::optim::decay::WeightDecayConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
@@ -26,7 +26,8 @@ use m2dm_core::dataset::{Batcher, MotionDataset};
 use m2dm_core::kinematics_tensor::recover_from_ric;
 use m2dm_core::normalize::MeanStd;
 use m2dm_core::run::{
-    Checkpoint, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, train_loop,
+    Checkpoint, Collective, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule,
+    run_workers, train_loop,
 };
 use m2dm_core::{DatasetKind, Features, MotionLayout};
 use serde::{Deserialize, Serialize};
@@ -337,6 +338,24 @@ struct VqTrainer<'a, B: AutodiffBackend> {
     last_used: Vec<u64>,
     /// Codes to restart after this step's optimiser step, with their new vectors.
     restart: Option<(Vec<usize>, Tensor<B, 2>)>,
+    /// The workers this one trains with.
+    collective: &'a dyn Collective<B>,
+}
+
+impl<B: AutodiffBackend> VqTrainer<'_, B> {
+    /// The sum of `values` over the workers.
+    fn sum(&self, values: &[f64]) -> Result<Vec<f64>, Error> {
+        Ok(self.collective.sum_values(values, self.device)?)
+    }
+
+    /// The usage of the whole batch from this worker's counts.
+    fn sum_counts(&self, counts: Vec<u64>) -> Result<CodebookUsage, Error> {
+        if self.collective.shard().workers() == 1 {
+            return CodebookUsage::from_counts(counts);
+        }
+        let summed = self.sum(&counts.iter().map(|&c| c as f64).collect::<Vec<_>>())?;
+        CodebookUsage::from_counts(summed.into_iter().map(|c| c.round() as u64).collect())
+    }
 }
 
 impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
@@ -373,35 +392,70 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
     }
 
     fn loss(&mut self, model: &VqVae<B>, step: u64, log: bool) -> Result<StepLoss<B, StepFigures>, Error> {
-        let mut batch = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
+        // The whole batch of the step, as one worker draws it; this worker trains on its rows.
+        let whole = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
+        let shard = self.collective.shard();
+        let all_frames: usize = whole.lengths.iter().sum();
+        let whole_token_lengths: Vec<usize> = whole.lengths.iter().map(|n| n.div_ceil(model.rate())).collect();
+        let rows = shard.rows(whole.len());
+        let mut batch = whole.rows(rows.clone());
+        // This worker's part of the whole batch's loss: every term is a mean over valid frames or tokens (or does
+        // not depend on the batch), so the shares of the workers add up to it.
+        let share = batch.lengths.iter().sum::<usize>() as f64 / all_frames.max(1) as f64;
         let x = batch_tensor::<B>(&mut batch, self.device);
         let out = model.forward(x, &batch.lengths)?;
         // The ids are read back once, for the usage figures and the dead-code ages alike.
         let restart = self.config.dead_code_restart;
-        let ids: Vec<usize> =
-            if log || restart.is_some() { out.ids()?.into_iter().flatten().collect() } else { Vec::new() };
-        let figures = if log {
-            let usage = CodebookUsage::from_ids(ids.iter().copied(), model.codebook_size())?;
-            Some(StepFigures {
-                losses: out.losses.values(),
-                codes_used: usage.codes_used(),
-                perplexity: usage.perplexity(),
-            })
+        let usage = if log || restart.is_some() {
+            let ids = out.ids()?.into_iter().flatten();
+            let counts = CodebookUsage::from_ids(ids, model.codebook_size())?.counts().to_vec();
+            Some(self.sum_counts(counts)?)
         } else {
             None
         };
-        if let Some(DeadCodeRestart { every }) = restart {
-            for &id in &ids {
+        let figures = match (&usage, log) {
+            (Some(usage), true) => {
+                let v = out.losses.values();
+                let terms = [v.reconstruction, v.codebook, v.commitment, v.orthogonal, v.total].map(|t| t * share);
+                let [reconstruction, codebook, commitment, orthogonal, total] = self.sum(&terms)?[..] else {
+                    return Err(Error::Core(m2dm_core::Error::Collective("the loss terms came back cut".into())));
+                };
+                let losses = crate::VqLossValues { reconstruction, codebook, commitment, orthogonal, total };
+                Some(StepFigures { losses, codes_used: usage.codes_used(), perplexity: usage.perplexity() })
+            }
+            _ => None,
+        };
+        if let (Some(DeadCodeRestart { every }), Some(usage)) = (restart, &usage) {
+            for (id, _) in usage.counts().iter().enumerate().filter(|&(_, &c)| c > 0) {
                 self.last_used[id] = step + 1;
             }
             let last_used = &self.last_used;
             let dead: Vec<usize> = (0..last_used.len()).filter(|&k| step + 1 - last_used[k] >= every).collect();
             if !dead.is_empty() {
-                let vectors = sample_latents(&out, dead.len(), &mut self.rng)?.detach();
-                self.restart = Some((dead, vectors));
+                let vectors = if shard.workers() == 1 {
+                    sample_latents(&out, dead.len(), &mut self.rng)?
+                } else {
+                    // The pool of the whole batch's latents: each worker fills its rows, and the sum gathers them.
+                    let [_, tokens, d] = out.latents.dims();
+                    let mut values = vec![0f32; whole_token_lengths.len() * tokens * d];
+                    let mine: Vec<f32> = out.latents.clone().into_data().iter::<f32>().collect();
+                    values[rows.start * tokens * d..][..mine.len()].copy_from_slice(&mine);
+                    let data = TensorData::new(values, [whole_token_lengths.len() * tokens * d]);
+                    let gathered = self.collective.sum(Tensor::from_data(data, self.device))?;
+                    let mut pool = LatentPool::new(d);
+                    pool.add_values(
+                        &gathered.into_data().iter::<f32>().collect::<Vec<_>>(),
+                        tokens,
+                        &whole_token_lengths,
+                    );
+                    let n = dead.len();
+                    Tensor::from_data(TensorData::new(pool.draw(n, &mut self.rng)?, [n, d]), self.device)
+                };
+                self.restart = Some((dead, vectors.detach()));
             }
         }
-        Ok(StepLoss { loss: out.losses.total, figures })
+        let loss = if shard.workers() == 1 { out.losses.total } else { out.losses.total.mul_scalar(share) };
+        Ok(StepLoss { loss, figures })
     }
 
     fn after_step(&mut self, model: VqVae<B>, done: u64, run: &RunDir) -> Result<VqVae<B>, Error> {
@@ -409,7 +463,9 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         for &k in &dead {
             self.last_used[k] = done;
         }
-        run.log(&serde_json::json!({"step": done, "kind": "dead_code_restart", "codes": dead.len()}))?;
+        if self.collective.shard().is_leader() {
+            run.log(&serde_json::json!({"step": done, "kind": "dead_code_restart", "codes": dead.len()}))?;
+        }
         model.restart_codes(&dead, vectors)
     }
 
@@ -436,6 +492,10 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         let state =
             TrainerState { rng_word_pos: self.rng.get_word_pos().to_string(), last_used: self.last_used.clone() };
         serde_json::to_value(state).map_err(|e| Error::Core(m2dm_core::Error::invalid("trainer state", e.to_string())))
+    }
+
+    fn collective(&self) -> &dyn Collective<B> {
+        self.collective
     }
 
     fn restore(&mut self, state: &serde_json::Value, ckpt: &Checkpoint) -> Result<(), Error> {
@@ -482,16 +542,39 @@ pub fn train<B: AutodiffBackend>(
     progress: &mut dyn Progress,
     stop_after: Option<u64>,
 ) -> Result<TrainSummary, Error> {
+    train_parallel::<B>(config, run, train_data, val_data, std::slice::from_ref(device), progress, stop_after)
+}
+
+/// [`train`] data-parallel, one worker per device ([`m2dm_core::run::parallel`]): each trains on its equal share
+/// of every batch (`batch_size` must split evenly), and the model is the one a single worker trains at the whole
+/// batch, to float rounding. Code restarts draw from the whole batch's latents. Worker 0 writes the run.
+///
+/// # Errors
+///
+/// As [`train`], and a batch size that is not a multiple of the devices, or workers that cannot exchange their
+/// gradients.
+#[allow(clippy::too_many_arguments)]
+pub fn train_parallel<B: AutodiffBackend>(
+    config: &VqTrainConfig,
+    run: &RunDir,
+    train_data: &MotionDataset,
+    val_data: &MotionDataset,
+    devices: &[B::Device],
+    progress: &mut dyn Progress,
+    stop_after: Option<u64>,
+) -> Result<TrainSummary, Error> {
     config.validate()?;
+    let workers = devices.len().max(1);
+    m2dm_core::run::Shard::new(0, workers)?
+        .check_batch("batch_size", config.batch_size)
+        .map_err(|bad| Error::InvalidConfig { field: bad.field, reason: bad.reason })?;
     let started = Instant::now();
     train_data.stats().save(run.path())?;
-    B::seed(device, config.seed);
-    let model: VqVae<B> = config.model.init(device)?;
-    let optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
-        .init::<B, VqVae<B>>();
+    let Some(first) = devices.first() else { return Err(m2dm_core::Error::Collective("no device".into()).into()) };
+    B::seed(first, config.seed);
+    // Materialised once (parameters are lazy) and then copied, so that every worker starts from the same weights
+    // with the same parameter ids.
+    let model: VqVae<B> = config.model.init(first)?.fork(first);
     let batcher = Batcher::new(train_data, config.batch_size, config.seed)?
         .crop(config.window)?
         .drop_last(train_data.len() >= config.batch_size);
@@ -501,19 +584,27 @@ pub fn train<B: AutodiffBackend>(
             reason: format!("= {}: no training item is that long", config.window),
         });
     }
-    let mut trainer = VqTrainer::<B> {
-        config,
-        batcher,
-        val_data,
-        stats: train_data.stats(),
-        device,
-        rng: rand::SeedableRng::seed_from_u64(config.seed),
-        last_used: vec![0; config.model.codebook_size],
-        restart: None,
-    };
-    let at = LoopRun { run, stop_after, started };
-    let schedule = config.loop_schedule(trainer.batcher.batches_per_epoch());
-    train_loop(&mut trainer, model, optim, &schedule, at, device, progress)
+    let schedule = config.loop_schedule(batcher.batches_per_epoch());
+    run_workers::<B, _, Error, _>(devices, progress, |collective, device, progress| {
+        let optim = AdamConfig::new()
+            .with_beta_1(0.9)
+            .with_beta_2(0.999)
+            .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
+            .init::<B, VqVae<B>>();
+        let mut trainer = VqTrainer::<B> {
+            config,
+            batcher: batcher.clone(),
+            val_data,
+            stats: train_data.stats(),
+            device,
+            rng: rand::SeedableRng::seed_from_u64(config.seed),
+            last_used: vec![0; config.model.codebook_size],
+            restart: None,
+            collective,
+        };
+        let at = LoopRun { run, stop_after, started };
+        train_loop(&mut trainer, model.clone().fork(device), optim, &schedule, at, device, progress)
+    })
 }
 
 /// A trained VQ-VAE loaded from a run directory: its config, model and normalisation statistics.

@@ -38,6 +38,20 @@ impl CodebookUsage {
         Ok(Self { counts, total })
     }
 
+    /// The usage of a histogram, indexed by code id (length `K`): the sum of the histograms of parts of a
+    /// tokenisation (data-parallel workers) is the histogram of the whole.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::NoTokens`] if every count is 0.
+    pub fn from_counts(counts: Vec<u64>) -> Result<Self, Error> {
+        let total = counts.iter().sum();
+        if total == 0 {
+            return Err(Error::NoTokens);
+        }
+        Ok(Self { counts, total })
+    }
+
     /// The usage histogram: how often each code occurs, indexed by code id (length `K`).
     pub fn counts(&self) -> &[u64] {
         &self.counts

@@ -64,6 +64,23 @@ impl Batch {
     pub fn texts(&self) -> Vec<&str> {
         self.captions.iter().map(|c| c.text.as_str()).collect()
     }
+
+    /// Items `rows` of the batch, as a batch of their own (a data-parallel worker's share,
+    /// [`Shard::rows`](crate::run::Shard::rows)); rows past the end are left out.
+    pub fn rows(mut self, rows: std::ops::Range<usize>) -> Batch {
+        let rows = rows.start.min(self.len())..rows.end.min(self.len());
+        let n = self.frames * self.dim;
+        self.features.truncate(rows.end * n);
+        self.features.drain(..rows.start * n);
+        Batch {
+            features: self.features,
+            lengths: self.lengths[rows.clone()].to_vec(),
+            frames: self.frames,
+            dim: self.dim,
+            indices: self.indices[rows.clone()].to_vec(),
+            captions: self.captions.drain(rows).collect(),
+        }
+    }
 }
 
 /// Makes seeded batches from a [`MotionDataset`]; owns its RNG, so a seed fixes every epoch.
@@ -288,6 +305,26 @@ mod tests {
                 assert!(item.captions.contains(&b.captions[k]));
             }
         }
+    }
+
+    #[test]
+    fn a_batch_splits_into_rows_that_are_its_own_items() {
+        let (_t, d) = dataset("batch-rows");
+        let whole = epoch(&d, 0).remove(0);
+        let parts: Vec<Batch> = [0..1, 1..3, 3..4, 3..9].into_iter().map(|r| whole.clone().rows(r)).collect();
+        assert_eq!(parts.iter().map(Batch::len).collect::<Vec<_>>(), [1, 2, 1, 1], "rows past the end are left out");
+        for (part, start) in parts.iter().zip([0, 1, 3, 3]) {
+            for k in 0..part.len() {
+                assert_eq!(part.item(k), whole.item(start + k));
+                assert_eq!(part.lengths[k], whole.lengths[start + k]);
+                assert_eq!(
+                    (part.indices[k], &part.captions[k]),
+                    (whole.indices[k + start], &whole.captions[k + start])
+                );
+            }
+            assert_eq!(part.features.len(), part.len() * whole.frames * whole.dim);
+        }
+        assert!(whole.rows(2..2).is_empty());
     }
 
     #[test]

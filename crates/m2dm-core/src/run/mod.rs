@@ -47,8 +47,10 @@ use crate::error::{Error, Result};
 use crate::fingerprint;
 use crate::npy::write_atomic;
 
+pub mod parallel;
 pub mod trainer;
 
+pub use parallel::{Collective, Shard, Solo, run_workers};
 pub use trainer::{BadField, LoopRun, Schedule, StepLoss, Trainer, check_schedule, train_loop};
 
 /// The configuration file of a run.

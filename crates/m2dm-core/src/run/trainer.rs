@@ -19,6 +19,11 @@
 //!
 //! A call that stopped before its first validation validates once more for its summary. When the run has reached
 //! `schedule.steps`, the model without autodiff is written as [`MODEL_FILE`].
+//!
+//! A data-parallel trainer ([`Trainer::collective`], [`parallel`](super::parallel)) has its workers' gradients
+//! summed between 2 and the optimiser step, and only its leader (worker 0) logs, validates during the run and
+//! writes checkpoints and the model; the other workers validate once, for their summaries, when the call ends. The
+//! backend seed of worker `r` is `step_seed(seed, s) + r`.
 
 use std::time::Instant;
 
@@ -29,6 +34,7 @@ use burn::tensor::backend::AutodiffBackend;
 use serde::Serialize;
 use serde::ser::SerializeMap;
 
+use super::parallel::{Collective, Solo};
 use super::{
     CHECKPOINT_MODEL_FILE, CHECKPOINT_OPTIMIZER_FILE, Checkpoint, CheckpointState, MODEL_FILE, Progress, RunDir,
     TrainSummary, Warmup, record_from_bytes, record_to_bytes, step_seed,
@@ -131,6 +137,11 @@ pub trait Trainer<B: AutodiffBackend> {
     fn restore(&mut self, _state: &serde_json::Value, _checkpoint: &Checkpoint) -> Result<(), Self::Error> {
         Ok(())
     }
+    /// The workers this trainer trains with ([`parallel`](super::parallel)): the loop sums their gradients
+    /// before every optimiser step, and only the leader writes. One worker unless the trainer says otherwise.
+    fn collective(&self) -> &dyn Collective<B> {
+        &Solo
+    }
 }
 
 /// A `train` line of `log.jsonl`.
@@ -210,33 +221,36 @@ where
     let mut model = trainer.begin(model, step)?;
     let end = at.stop_after.map_or(schedule.steps, |s| s.min(schedule.steps));
     let first = step;
+    let shard = trainer.collective().shard();
+    let leader = shard.is_leader();
     progress.start(T::LABEL, step, schedule.steps);
     let (mut window_start, mut window_steps) = (Instant::now(), 0u64);
     let mut last_val = None;
     while step < end {
-        B::seed(device, step_seed(schedule.seed, step));
+        // Worker 0 seeds as a lone worker does, the others apart from it: dropout is all that draws from this.
+        B::seed(device, step_seed(schedule.seed, step).wrapping_add(shard.rank() as u64));
         let lr = schedule.warmup.at(step);
         let log_now = (step + 1).is_multiple_of(schedule.log_every);
         let StepLoss { loss, figures } = trainer.loss(&model, step, log_now)?;
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let grads = trainer.collective().sum_gradients(GradientsParams::from_grads(loss.backward(), &model))?;
         model = optim.step(lr, model, grads);
         step += 1;
         model = trainer.after_step(model, step, run)?;
         window_steps += 1;
         match figures {
-            Some(figures) => {
+            Some(figures) if leader => {
                 let steps_per_second = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
                 (window_start, window_steps) = (Instant::now(), 0);
                 run.log(&TrainLine { step, kind: "train", lr, figures: &figures, steps_per_second })?;
                 progress.step(step, &trainer.describe(&figures));
             }
-            None => progress.step(step, ""),
+            _ => progress.step(step, ""),
         }
-        if step.is_multiple_of(schedule.val_every) || step == schedule.steps {
+        if leader && (step.is_multiple_of(schedule.val_every) || step == schedule.steps) {
             let v = validate(trainer, &model, step, lr, run, progress)?;
             last_val = Some(v);
         }
-        if step.is_multiple_of(schedule.checkpoint_every) || step == end {
+        if leader && (step.is_multiple_of(schedule.checkpoint_every) || step == end) {
             let files = [
                 (CHECKPOINT_MODEL_FILE, record_to_bytes::<B, _>(model.clone().into_record())?),
                 (CHECKPOINT_OPTIMIZER_FILE, record_to_bytes::<B, _>(optim.to_record())?),
@@ -245,12 +259,13 @@ where
         }
     }
     progress.finish();
-    // A call stopped before its first validation still reports one (not logged: the log holds the schedule's).
+    // A call stopped before its first validation still reports one (not logged: the log holds the schedule's), as
+    // do the workers other than the leader, which validate only here.
     let validation = match last_val {
         Some(v) => v,
         None => trainer.validate(&model.valid(), step)?,
     };
-    if step >= schedule.steps {
+    if leader && step >= schedule.steps {
         let bytes = record_to_bytes::<B::InnerBackend, _>(model.valid().into_record())?;
         run.write_file(MODEL_FILE, &bytes)?;
     }
