@@ -55,7 +55,65 @@ pub fn run_in_compute_pool<R: Send>(work: impl FnOnce() -> R + Send) -> anyhow::
     Ok(pool.install(work))
 }
 
+/// A device of [`Backend`].
+pub type Device = burn::tensor::Device<Backend>;
+
 /// The default device of [`Backend`].
-pub fn device() -> burn::tensor::Device<Backend> {
+pub fn device() -> Device {
     Default::default()
+}
+
+/// The workers' devices of a data-parallel run (`--devices`): a count of workers on the default device, or a list
+/// of GPU indices (wgpu's discrete GPUs, one worker each).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DeviceSpec {
+    /// This many workers on the default device.
+    Count(usize),
+    /// One worker on each of these GPUs.
+    Gpus(Vec<usize>),
+}
+
+impl DeviceSpec {
+    /// The device of each worker.
+    pub fn devices(&self) -> Vec<Device> {
+        match self {
+            DeviceSpec::Count(n) => vec![device(); *n],
+            #[cfg(feature = "wgpu")]
+            DeviceSpec::Gpus(gpus) => gpus.iter().map(|&i| burn::backend::wgpu::WgpuDevice::DiscreteGpu(i)).collect(),
+            #[cfg(not(feature = "wgpu"))]
+            DeviceSpec::Gpus(_) => unreachable!("a GPU list is refused when parsed without wgpu"),
+        }
+    }
+}
+
+impl std::str::FromStr for DeviceSpec {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let s = s.trim();
+        if !s.contains(',') {
+            return match s.parse::<usize>() {
+                Ok(0) => Err("no worker: give at least 1".into()),
+                Ok(n) => Ok(DeviceSpec::Count(n)),
+                Err(_) => Err(format!("'{s}' is neither a count of workers nor a list of GPU indices (0,1)")),
+            };
+        }
+        if !cfg!(feature = "wgpu") {
+            return Err(format!(
+                "'{s}' names GPUs, but this m2dm runs on the {NAME} backend: give a count of workers, or build with \
+                 --features wgpu"
+            ));
+        }
+        let gpus = s
+            .split(',')
+            .map(|g| g.trim().parse::<usize>().map_err(|_| format!("'{g}' in '{s}' is not a GPU index")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut sorted = gpus.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != gpus.len() {
+            return Err(format!("'{s}' names a GPU twice: give a count for several workers on one device"));
+        }
+        Ok(DeviceSpec::Gpus(gpus))
+    }
 }

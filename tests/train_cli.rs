@@ -252,3 +252,75 @@ fn the_paper_preset_starts_with_distinct_codes() {
     eprintln!("{} of {k} codes distinct after one step", distinct.len());
     assert!(distinct.len() * 100 >= 99 * k, "{} of {k} codes distinct after one step", distinct.len());
 }
+
+/// `--devices 2`: both trainers train data-parallel from the command line, to the validation of one worker; a
+/// batch that does not split and a bad device list are refused before anything is written.
+#[test]
+fn both_trainers_train_on_two_workers_from_the_command_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, one_vq) = micro_vq(tmp.path());
+    let config = tmp.path().join("vq.json");
+    let two_vq = tmp.path().join("vq-2");
+    let o = m2dm(&["train", "vq", "--data", s(&data), "--out", s(&two_vq), "--config", s(&config), "--devices", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (one, two) = (summary_of(&one_vq.join("log.jsonl")), serde_json::from_slice::<serde_json::Value>(&o.stdout));
+    let two = two.unwrap();
+    assert_eq!(two["steps"], 4);
+    let (a, b) = (one["validation"]["mpjpe_mm"].as_f64().unwrap(), two["validation"]["mpjpe_mm"].as_f64().unwrap());
+    assert!((a - b).abs() < 1e-3 * a, "validation MPJPE of one worker {a} mm, of two {b} mm");
+    assert!(two_vq.join("model.mpk").is_file() && two_vq.join("checkpoint/state.json").is_file());
+
+    let o = m2dm(
+        &["train", "vq", "--data", s(&data), "--out", s(&tmp.path().join("vq-3")), "--config", s(&config)]
+            .into_iter()
+            .chain(["--devices", "3"])
+            .collect::<Vec<_>>(),
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("`batch_size` = 4 must be a multiple of the 3 workers (--devices)"),
+        "{}",
+        stderr(&o)
+    );
+    // A GPU list is refused by the CPU backend (with wgpu it names adapters this machine may not have).
+    let bad: &[&str] = if cfg!(feature = "wgpu") { &["0", "two", "1,1"] } else { &["0", "two", "0,1"] };
+    for &bad in bad {
+        let o = m2dm(&["train", "vq", "--data", s(&data), "--out", s(&tmp.path().join("vq-bad")), "--devices", bad]);
+        assert!(!o.status.success() && stderr(&o).contains("--devices"), "{bad}: {}", stderr(&o));
+    }
+    assert!(!tmp.path().join("vq-bad").exists() && !tmp.path().join("vq-3").exists());
+
+    let diffusion_config = micro_diffusion_config(tmp.path(), 3);
+    let train = |out: &std::path::Path, devices: &str| {
+        let o = m2dm(&[
+            "train",
+            "diffusion",
+            "--vq",
+            s(&one_vq),
+            "--data",
+            s(&data),
+            "--out",
+            s(out),
+            "--config",
+            s(&diffusion_config),
+            "--devices",
+            devices,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        (serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap(), stderr(&o))
+    };
+    let (one, _) = train(&tmp.path().join("diffusion-1"), "1");
+    let (two, err) = train(&tmp.path().join("diffusion-2"), "2");
+    assert!(err.contains("model.text.dropout = 0.1 with 2 workers"), "the dropout note is missing: {err}");
+    assert_eq!(two["steps"], 3);
+    let vlb = |v: &serde_json::Value| v["validation"]["vlb"].as_f64().unwrap();
+    // The built-in text encoder's dropout draws different masks on two workers: close, not equal.
+    assert!((vlb(&one) - vlb(&two)).abs() < 0.05 * vlb(&one), "vlb of one worker {}, of two {}", vlb(&one), vlb(&two));
+}
+
+/// The summary a finished run's log ends with: its last validation line, as `{"validation": ...}`.
+fn summary_of(log: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(log).unwrap();
+    let last =
+        text.lines().rev().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).find(|l| l["kind"] == "val");
+    serde_json::json!({ "validation": last.unwrap()["validation"] })
+}

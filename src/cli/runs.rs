@@ -36,6 +36,45 @@ impl RunArgs {
     }
 }
 
+/// `--devices` of the trainers that train data-parallel (`train vq`, `train diffusion`).
+#[derive(Debug, Args)]
+pub struct DeviceArgs {
+    /// Train data-parallel: a count N (N workers on the backend's default device: the CPU, or the default GPU with
+    /// wgpu, where two workers check the path on one GPU) or, with wgpu, a comma list of GPU indices (0,1,2,3: one
+    /// worker per GPU). Each worker takes an equal share of every batch (the batch size must split evenly), and
+    /// the model is the one a single worker trains, to float rounding; worker 0 writes the run. Needs a build with
+    /// `--features collective`.
+    #[arg(long, value_name = "N|GPU,GPU,...", default_value = "1")]
+    pub devices: crate::backend::DeviceSpec,
+}
+
+impl DeviceArgs {
+    /// That a batch of `batch` items splits evenly over the workers: checked before a new run is created.
+    pub(crate) fn check_batch(&self, batch: usize) -> anyhow::Result<()> {
+        let workers = match &self.devices {
+            crate::backend::DeviceSpec::Count(n) => *n,
+            crate::backend::DeviceSpec::Gpus(gpus) => gpus.len(),
+        };
+        let bad = m2dm_core::run::Shard::new(0, workers)?.check_batch("batch_size", batch);
+        bad.map_err(|bad| anyhow::anyhow!("`{}` {} (--devices)", bad.field, bad.reason))
+    }
+
+    /// The devices of the workers, and a note when dropout makes several workers in one process irreproducible.
+    pub(crate) fn devices(&self, dropouts: &[(&str, f64)]) -> Vec<crate::backend::Device> {
+        let devices = self.devices.devices();
+        if devices.len() > 1 {
+            for (field, p) in dropouts.iter().filter(|(_, p)| *p > 0.0) {
+                eprintln!(
+                    "note: {field} = {p} with {} workers in one process: they share the backend's random generator, \
+                     so the dropout masks, and the model, vary from run to run",
+                    devices.len()
+                );
+            }
+        }
+        devices
+    }
+}
+
 /// Prints a training command's JSON summary on stdout (nothing for `null`: `--print-config` printed the config).
 pub(crate) fn print_summary(summary: serde_json::Value) -> ExitCode {
     if !summary.is_null() {

@@ -29,7 +29,8 @@ use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
 use m2dm_core::run::{
-    LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
+    Collective, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, run_workers, step_seed,
+    train_loop,
 };
 use m2dm_text::{FrozenTextEncoder, TextEncoder, TextEncoderChoice, Vocabulary, WordEncoderConfig};
 use rand::seq::SliceRandom;
@@ -284,6 +285,27 @@ pub(crate) struct StepBatch<B: Backend> {
     pub(crate) captions: Vec<String>,
 }
 
+impl<B: Backend> StepBatch<B> {
+    /// Items `rows` of the batch (a data-parallel worker's share).
+    fn rows(self, rows: std::ops::Range<usize>) -> StepBatch<B> {
+        if rows.start == 0 && rows.end == self.captions.len() {
+            return self;
+        }
+        StepBatch {
+            x0: self.x0.slice([rows.clone()]),
+            t: self.t.slice([rows.clone()]),
+            uniforms: self.uniforms.slice([rows.clone()]),
+            drop: self.drop.slice([rows.clone()]),
+            captions: self.captions[rows].to_vec(),
+        }
+    }
+}
+
+/// The items of a training step: the configured batch, or the whole data when it holds fewer.
+fn effective_batch(config: &DiffusionTrainConfig, data: &TokenDataset) -> usize {
+    config.batch_size.min(data.len())
+}
+
 /// Builds the batch of `indices`: sequences padded with `[PAD]` (cut to `n`), one caption each, `t`, the forward
 /// sample's uniforms and the text drop, all from `rng`.
 pub(crate) fn step_batch<B: Backend>(
@@ -409,6 +431,29 @@ pub fn train<B: AutodiffBackend>(
     progress: &mut dyn Progress,
     stop_after: Option<u64>,
 ) -> Result<TrainSummary, Error> {
+    let devices = std::slice::from_ref(device);
+    train_parallel::<B>(config, run, text, priorities, train_data, val_data, devices, progress, stop_after)
+}
+
+/// [`train`] data-parallel, one worker per device ([`m2dm_core::run::parallel`]): each trains on its equal share
+/// of every batch (the batch, the smaller of `batch_size` and the training sequences, must split evenly), and the
+/// model is the one a single worker trains at the whole batch, to float rounding. Worker 0 writes the run.
+///
+/// # Errors
+///
+/// As [`train`], and a batch that does not split evenly, or workers that cannot exchange their gradients.
+#[allow(clippy::too_many_arguments)]
+pub fn train_parallel<B: AutodiffBackend>(
+    config: &DiffusionTrainConfig,
+    run: &RunDir,
+    text: &TextConditioning,
+    priorities: Option<&[f32]>,
+    train_data: &TokenDataset,
+    val_data: Option<&TokenDataset>,
+    devices: &[B::Device],
+    progress: &mut dyn Progress,
+    stop_after: Option<u64>,
+) -> Result<TrainSummary, Error> {
     config.validate()?;
     let started = Instant::now();
     match (text, &config.text_encoder) {
@@ -440,20 +485,29 @@ pub fn train<B: AutodiffBackend>(
         }
     }
     let per_code = config.per_code_schedule(priorities)?;
-    let schedule = LogSchedule::<B>::new(&per_code, device);
-    let val_schedule = val_data.map(|_| LogSchedule::<B::InnerBackend>::new(&per_code, device));
+    let workers = devices.len().max(1);
+    m2dm_core::run::Shard::new(0, workers)?.check_batch("batch_size", effective_batch(config, train_data)).map_err(
+        |bad| {
+            Error::Model(format!(
+                "{} {} (the batch is the smaller of it and the training sequences)",
+                bad.field, bad.reason
+            ))
+        },
+    )?;
+    let Some(device) = devices.first() else { return Err(m2dm_core::Error::Collective("no device".into()).into()) };
     if let Some(scores) = priorities {
         save_json(&run.path().join(PRIORITIES_FILE), &scores)?;
         // Loading checks the file against this, so a run never falls back to the uniform schedule unnoticed.
         run.record_files(&[PRIORITIES_FILE])?;
     }
-    let data = Data { train: train_data, val: val_data, schedule, val_schedule };
+    let data = Data { train: train_data, val: val_data, per_code };
     B::seed(device, config.seed);
+    let at = LoopRun { run, stop_after, started };
     match text {
         TextConditioning::Words(vocabulary) => {
             vocabulary.save(&run.path().join(VOCABULARY_FILE))?;
             let model: TextToTokens<B> = config.model.init(vocabulary.clone(), device)?;
-            train_model(config, run, model, &data, device, progress, stop_after, started)
+            train_model(config, model, &data, devices, progress, at)
         }
         TextConditioning::Frozen(frozen) => {
             let captions = train_data.captions().chain(val_data.into_iter().flat_map(TokenDataset::captions));
@@ -465,25 +519,29 @@ pub fn train<B: AutodiffBackend>(
                 started.elapsed().as_secs_f64()
             ));
             let model = FrozenTextToTokens::<B>::new(&config.model.denoiser, frozen.clone(), device)?;
-            train_model(config, run, model, &data, device, progress, stop_after, started)
+            train_model(config, model, &data, devices, progress, at)
         }
     }
 }
 
-/// The token data and schedules of a run.
-struct Data<'a, B: AutodiffBackend> {
+/// The token data and the schedule of a run.
+struct Data<'a> {
     train: &'a TokenDataset,
     val: Option<&'a TokenDataset>,
-    schedule: LogSchedule<B>,
-    val_schedule: Option<LogSchedule<B::InnerBackend>>,
+    per_code: PerCodeSchedule,
 }
 
 /// The denoiser's part of the training loop ([`m2dm_core::run::train_loop`]), for either kind of model: its
 /// batches, its loss and its validation.
 struct DiffusionTrainer<'a, B: AutodiffBackend, M> {
     config: &'a DiffusionTrainConfig,
-    data: &'a Data<'a, B>,
+    data: &'a Data<'a>,
+    /// The schedule's tables on this worker's device, for training and (without autodiff) validation.
+    schedule: LogSchedule<B>,
+    val_schedule: Option<LogSchedule<B::InnerBackend>>,
     device: &'a B::Device,
+    /// The workers this one trains with.
+    collective: &'a dyn Collective<B>,
     model: std::marker::PhantomData<M>,
 }
 
@@ -500,27 +558,43 @@ where
     const LABEL: &'static str = "train diffusion";
 
     fn loss(&mut self, model: &M, step: u64, log: bool) -> Result<StepLoss<B, StepFigures>, Error> {
-        let (config, train_data, schedule) = (self.config, self.data.train, &self.data.schedule);
+        let (config, train_data, schedule) = (self.config, self.data.train, &self.schedule);
         let n = config.model.denoiser.max_tokens;
-        let batch_size = config.batch_size.min(train_data.len());
+        let batch_size = effective_batch(config, train_data);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed(config.seed ^ 0xd1ff, step));
         let indices = batch_indices(train_data.len(), batch_size, config.seed, step);
-        let batch = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, self.device);
+        // The whole batch of the step, drawn as one worker draws it; this worker trains on its rows.
+        let whole = step_batch::<B>(train_data, &indices, n, schedule.steps(), config.text_drop, &mut rng, self.device);
+        let shard = self.collective.shard();
+        let batch = whole.rows(shard.rows(indices.len()));
+        // Every term is a mean over the batch's rows, so the workers' shares of rows add up to the whole.
+        let share = batch.captions.len() as f64 / indices.len() as f64;
         let x_t = q_sample(schedule, batch.x0.clone(), batch.t.clone(), batch.uniforms);
         let texts: Vec<&str> = batch.captions.iter().map(String::as_str).collect();
         let text = model.encode_text(&texts, self.device)?;
         let log_x0 = model.log_x0(x_t.clone(), batch.t.clone(), &text, batch.drop);
         let loss = diffusion_loss(schedule, batch.x0, x_t, batch.t, log_x0, config.aux_weight);
-        let figures = log.then(|| {
-            let scalar = |t: &Tensor<B, 1>| f64::from(t.clone().into_scalar().elem::<f32>());
-            StepFigures { loss: scalar(&loss.total), vlb: scalar(&loss.vlb), aux: scalar(&loss.aux) }
-        });
+        let figures = if log {
+            let values = Tensor::cat(vec![loss.total.clone(), loss.vlb.clone(), loss.aux.clone()], 0);
+            let values: Vec<f64> = values.into_data().iter::<f32>().map(|v| f64::from(v) * share).collect();
+            match self.collective.sum_values(&values, self.device)?[..] {
+                [loss, vlb, aux] => Some(StepFigures { loss, vlb, aux }),
+                _ => return Err(Error::Data("the workers' loss figures came back cut".into())),
+            }
+        } else {
+            None
+        };
         if let Some(f) = &figures
             && !f.loss.is_finite()
         {
             return Err(Error::Data(format!("the loss is not finite ({}) at step {}", f.loss, step + 1)));
         }
-        Ok(StepLoss { loss: loss.total, figures })
+        let loss = if shard.workers() == 1 { loss.total } else { loss.total.mul_scalar(share) };
+        Ok(StepLoss { loss, figures })
+    }
+
+    fn collective(&self) -> &dyn Collective<B> {
+        self.collective
     }
 
     fn describe(&self, f: &StepFigures) -> String {
@@ -528,7 +602,7 @@ where
     }
 
     fn validate(&mut self, model: &M::InnerModule, _step: u64) -> Result<Option<Validation>, Error> {
-        match (self.data.val, &self.data.val_schedule) {
+        match (self.data.val, &self.val_schedule) {
             (Some(val_data), Some(val_schedule)) => {
                 Ok(Some(validate(model, val_schedule, val_data, self.config, self.device)?))
             }
@@ -565,31 +639,41 @@ impl DiffusionTrainConfig {
     }
 }
 
-/// The training loop of [`train`], for either kind of model.
-#[allow(clippy::too_many_arguments)]
+/// The training loop of [`train`], for either kind of model, one worker per device.
 fn train_model<B, M>(
     config: &DiffusionTrainConfig,
-    run: &RunDir,
     model: M,
-    data: &Data<'_, B>,
-    device: &B::Device,
+    data: &Data<'_>,
+    devices: &[B::Device],
     progress: &mut dyn Progress,
-    stop_after: Option<u64>,
-    started: Instant,
+    at: LoopRun<'_>,
 ) -> Result<TrainSummary, Error>
 where
     B: AutodiffBackend,
-    M: AutodiffModule<B> + Denoise<B>,
+    M: AutodiffModule<B> + Denoise<B> + Sync,
     M::InnerModule: Denoise<B::InnerBackend>,
 {
-    let optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
-        .init::<B, M>();
-    let mut trainer = DiffusionTrainer { config, data, device, model: std::marker::PhantomData };
-    let at = LoopRun { run, stop_after, started };
-    train_loop(&mut trainer, model, optim, &config.loop_schedule(), at, device, progress)
+    // Materialised once (parameters are lazy) and then copied, so that every worker starts from the same weights
+    // with the same parameter ids.
+    let Some(first) = devices.first() else { return Err(m2dm_core::Error::Collective("no device".into()).into()) };
+    let model = model.fork(first);
+    run_workers::<B, _, Error, _>(devices, progress, |collective, device, progress| {
+        let optim = AdamConfig::new()
+            .with_beta_1(0.9)
+            .with_beta_2(0.999)
+            .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
+            .init::<B, M>();
+        let mut trainer = DiffusionTrainer {
+            config,
+            data,
+            schedule: LogSchedule::new(&data.per_code, device),
+            val_schedule: data.val.map(|_| LogSchedule::new(&data.per_code, device)),
+            device,
+            collective,
+            model: std::marker::PhantomData,
+        };
+        train_loop(&mut trainer, model.clone().fork(device), optim, &config.loop_schedule(), at, device, progress)
+    })
 }
 
 fn save_json(path: &Path, value: &impl Serialize) -> Result<(), Error> {

@@ -10,14 +10,14 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use m2dm_core::dataset::Split;
-use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train};
+use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, train_parallel};
 use m2dm_pipeline::training::{RunInputs, diffusion_conditioning, vq_config};
 use m2dm_text::TextEncoderChoice;
 
 use super::Preset;
 use crate::backend::{self, Backend, TrainBackend};
 use crate::cli::loading::{split_tokens, token_dataset};
-use crate::cli::runs::{RunArgs, print_summary};
+use crate::cli::runs::{DeviceArgs, RunArgs, print_summary};
 use crate::progress::Bar;
 
 /// Arguments of `m2dm train diffusion`.
@@ -47,6 +47,9 @@ pub struct TrainDiffusionArgs {
     /// The flags of every training run.
     #[command(flatten)]
     pub run: RunArgs,
+    /// Data-parallel workers.
+    #[command(flatten)]
+    pub devices: DeviceArgs,
 }
 
 fn base_config(args: &TrainDiffusionArgs) -> anyhow::Result<DiffusionTrainConfig> {
@@ -82,6 +85,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
         }
         let (config, text) = diffusion_conditioning::<Backend>(base, &train_data, &backend::device())?;
         config.validate().context("invalid diffusion training config")?;
+        args.devices.check_batch(config.batch_size.min(train_data.len()))?;
         if args.run.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);
@@ -103,15 +107,19 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
         backend::NAME,
         args.out.display()
     );
-    let device = backend::device();
-    let summary = train::<TrainBackend>(
+    let mut dropouts = vec![("model.denoiser.dropout", config.model.denoiser.dropout)];
+    if let TextConditioning::Words(_) = &text {
+        dropouts.push(("model.text.dropout", config.model.text.dropout));
+    }
+    let devices = args.devices.devices(&dropouts);
+    let summary = train_parallel::<TrainBackend>(
         &config,
         &run,
         &text,
         priorities.as_deref(),
         &train_data,
         Some(&val_data),
-        &device,
+        &devices,
         &mut Bar::new(),
         None,
     )?;

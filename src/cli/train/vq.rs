@@ -7,12 +7,12 @@ use anyhow::Context;
 use clap::Args;
 use m2dm_core::DatasetKind;
 use m2dm_pipeline::training::RunInputs;
-use m2dm_vq::train::{VqTrainConfig, train};
+use m2dm_vq::train::{VqTrainConfig, train_parallel};
 
 use super::Preset;
-use crate::backend::{self, TrainBackend};
+use crate::backend::TrainBackend;
 use crate::cli::loading::training_splits;
-use crate::cli::runs::{RunArgs, open_run, print_summary};
+use crate::cli::runs::{DeviceArgs, RunArgs, open_run, print_summary};
 use crate::progress::Bar;
 
 /// Arguments of `m2dm train vq`. A `--config` must give the `model` whole; other fields it leaves out take the
@@ -34,6 +34,9 @@ pub struct TrainVqArgs {
     /// The flags of every training run.
     #[command(flatten)]
     pub run: RunArgs,
+    /// Data-parallel workers.
+    #[command(flatten)]
+    pub devices: DeviceArgs,
 }
 
 fn vq_config(args: &TrainVqArgs) -> anyhow::Result<VqTrainConfig> {
@@ -46,6 +49,7 @@ fn vq_config(args: &TrainVqArgs) -> anyhow::Result<VqTrainConfig> {
         Preset::Paper => VqTrainConfig::paper(args.kind),
     })?;
     config.validate().context("invalid VQ training config")?;
+    args.devices.check_batch(config.batch_size)?;
     Ok(config)
 }
 
@@ -61,8 +65,9 @@ pub(crate) fn train_vq_run(args: &TrainVqArgs) -> anyhow::Result<serde_json::Val
         return Ok(serde_json::Value::Null);
     };
     let (train_data, val_data) = training_splits(&args.data, config.dataset, "the VQ-VAE", &args.out)?;
-    let device = backend::device();
-    let summary = train::<TrainBackend>(&config, &run, &train_data, &val_data, &device, &mut Bar::new(), None)?;
+    let devices = args.devices.devices(&[("model.dropout", config.model.dropout)]);
+    let summary =
+        train_parallel::<TrainBackend>(&config, &run, &train_data, &val_data, &devices, &mut Bar::new(), None)?;
     let v = summary.validation;
     eprintln!(
         "done: {} steps ({} new) in {:.0} s; validation MPJPE {:.1} mm, reconstruction {:.4}, codes used {}/{}, perplexity {:.1}",
