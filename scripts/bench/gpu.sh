@@ -5,15 +5,17 @@
 #   equivalence.txt     the ndarray-vs-wgpu equivalence tests, run on the real GPU
 #   compare-cuda.*      scripts/bench/compare.py --device cuda: the issue's workloads, both sides, and the ratios
 #   largest-batch.txt   the largest training batch that runs (32, 64, ... until a run fails), denoiser and VQ-VAE
+#   data-parallel.txt   steps/s of `train vq` and `train diffusion` with --devices 1 and --devices 2 (two workers on
+#                       the one GPU), DP_STEPS steps each (default 200) on 2000 synthetic clips, tiny presets
 #
 # The device machine reaches no network, so build here and carry the binaries (about 2 × 30 MB stripped):
-#   cargo build --release --features wgpu && cp target/release/m2dm target/gpu-m2dm && strip target/gpu-m2dm
+#   cargo build --release --features wgpu,collective && cp target/release/m2dm target/gpu-m2dm && strip target/gpu-m2dm
 #   cargo test --release --features wgpu --test equivalence --no-run   # prints the test binary's path
 #   cp THAT_PATH target/gpu-equivalence && strip target/gpu-equivalence
 # then, there: M2DM=target/gpu-m2dm EQUIVALENCE=target/gpu-equivalence PYTHON=python3 scripts/bench/gpu.sh
 # Without M2DM the script builds (needs crates.io). PYTHON needs torch with CUDA; without it the PyTorch side is
-# skipped. PRESET=tiny makes a quick rehearsal on any machine (EQUIVALENCE=skip leaves the tests out). Plan about 10 minutes on an H100 with the paper
-# presets.
+# skipped. PRESET=tiny makes a quick rehearsal on any machine (EQUIVALENCE=skip leaves the tests out). ONLY=data-parallel
+# runs the data-parallel step alone. Plan about 10 minutes on an H100 with the paper presets.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 OUT="${OUT:-target/bench/gpu}"
@@ -24,8 +26,45 @@ mkdir -p "$OUT"
 { nvidia-smi 2>&1 || echo "no nvidia-smi"; vulkaninfo --summary 2>&1 || echo "no vulkaninfo"; } > "$OUT/device.txt"
 
 if [ -z "${M2DM:-}" ]; then
-    cargo build --release --features wgpu || exit 1
+    cargo build --release --features wgpu,collective || exit 1
     M2DM=target/release/m2dm
+fi
+
+# The mean of the `steps_per_second` of a run's `train` lines after the first (which includes the start).
+steps_per_second() {
+    grep '"kind":"train"' "$1" | tail -n +2 | sed -n 's/.*"steps_per_second":\([0-9.e+-]*\).*/\1/p' \
+        | awk '{ s += $1; n += 1 } END { if (n) printf "%.2f", s / n; else printf "none" }'
+}
+
+data_parallel() {
+    echo "== data-parallel training: --devices 1 and 2 on this machine's default device"
+    local steps="${DP_STEPS:-200}" data="$OUT/dp-data"
+    : > "$OUT/data-parallel.txt"
+    [ -d "$data" ] || "$M2DM" data synth --out "$data" --clips 2000 > /dev/null 2>&1
+    for n in 1 2; do
+        rm -rf "$OUT/dp-vq-$n" "$OUT/dp-diffusion-$n"
+        if "$M2DM" train vq --data "$data" --out "$OUT/dp-vq-$n" --steps "$steps" --devices "$n" \
+            > "$OUT/dp-vq-$n.json" 2> "$OUT/dp-vq-$n.err"; then
+            echo "train vq, tiny, batch 32, --devices $n: $(steps_per_second "$OUT/dp-vq-$n/log.jsonl") steps/s" \
+                | tee -a "$OUT/data-parallel.txt"
+        else
+            echo "train vq --devices $n failed: $(tail -1 "$OUT/dp-vq-$n.err")" | tee -a "$OUT/data-parallel.txt"
+            continue
+        fi
+        if "$M2DM" train diffusion --vq "$OUT/dp-vq-1" --data "$data" --out "$OUT/dp-diffusion-$n" --steps "$steps" \
+            --devices "$n" > "$OUT/dp-diffusion-$n.json" 2> "$OUT/dp-diffusion-$n.err"; then
+            echo "train diffusion, tiny, batch 32, --devices $n: $(steps_per_second "$OUT/dp-diffusion-$n/log.jsonl") steps/s" \
+                | tee -a "$OUT/data-parallel.txt"
+        else
+            echo "train diffusion --devices $n failed: $(tail -1 "$OUT/dp-diffusion-$n.err")" | tee -a "$OUT/data-parallel.txt"
+        fi
+    done
+}
+
+if [ "${ONLY:-}" = data-parallel ]; then
+    data_parallel
+    echo "results in $OUT"
+    exit 0
 fi
 
 echo "== equivalence tests on this machine's wgpu adapter"
@@ -81,4 +120,6 @@ for kind in diffusion vq; do
     done
     echo "$kind: the largest training batch that ran: $best" | tee -a "$OUT/largest-batch.txt"
 done
+
+data_parallel
 echo "results in $OUT"
