@@ -4,57 +4,19 @@
 
 #![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
 
+mod common;
+
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::{Tensor, TensorData};
-use m2dm_core::dataset::texts::Caption;
-use m2dm_core::dataset::{MotionDataset, RawClip};
-use m2dm_core::normalize::MeanStd;
+use common::dataset;
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_core::synth::{SynthConfig, generate_clip};
-use m2dm_core::{Features, MotionLayout};
-use m2dm_vq::VqVaeConfig;
 use m2dm_vq::train::{DeadCodeRestart, TrainedVq, VqTrainConfig, load_run, train_parallel};
 
 type B = Autodiff<NdArray<f32>>;
 
-/// The ndarray backend's RNG is global: tests that seed it and compare runs must not overlap.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn dataset(clips: std::ops::Range<usize>) -> MotionDataset {
-    let layout = MotionLayout::HUMANML3D;
-    let synth = SynthConfig::new(32, 5);
-    let raw: Vec<RawClip> = clips
-        .map(|i| {
-            let clip = generate_clip(&synth, i).unwrap();
-            let features: Features = clip.features().unwrap();
-            let captions = clip.captions.iter().map(|c| Caption::parse(&c.to_line()).unwrap()).collect();
-            RawClip { id: clip.id.clone(), features, captions }
-        })
-        .collect();
-    let stats = MeanStd::compute(&layout, raw.iter().map(|c| &c.features)).unwrap();
-    MotionDataset::from_clips(layout, stats, raw).unwrap()
-}
-
+/// The micro config with code restarts every 2 steps, so that the gathered latents are used.
 fn config() -> VqTrainConfig {
-    VqTrainConfig {
-        model: VqVaeConfig::tiny(263)
-            .with_width(32)
-            .with_encoder_layers(1)
-            .with_decoder_layers(1)
-            .with_codebook_size(32)
-            .with_code_dim(16)
-            .with_ff_dim(64),
-        window: 16,
-        batch_size: 4,
-        steps: 6,
-        warmup_steps: 2,
-        log_every: 1,
-        val_every: 3,
-        val_batches: 1,
-        checkpoint_every: 3,
-        dead_code_restart: Some(DeadCodeRestart { every: 2 }),
-        ..VqTrainConfig::tiny()
-    }
+    VqTrainConfig { dead_code_restart: Some(DeadCodeRestart { every: 2 }), ..common::config() }
 }
 
 /// The codebook and the reconstruction of a fixed batch: what the weights decide.
@@ -79,7 +41,7 @@ fn log(run: &RunDir) -> Vec<serde_json::Value> {
 
 #[test]
 fn two_workers_at_half_the_batch_train_the_model_of_one_at_the_whole() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = common::serial();
     let (train_data, val_data) = (dataset(0..8), dataset(8..10));
     let tmp = tempfile::tempdir().unwrap();
     let config = config();
@@ -136,7 +98,7 @@ fn two_workers_at_half_the_batch_train_the_model_of_one_at_the_whole() {
 
 #[test]
 fn a_batch_that_does_not_split_evenly_is_refused_before_training() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = common::serial();
     let (train_data, val_data) = (dataset(0..8), dataset(8..10));
     let tmp = tempfile::tempdir().unwrap();
     let config = config();

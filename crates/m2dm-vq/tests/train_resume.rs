@@ -3,62 +3,20 @@
 
 #![allow(clippy::unwrap_used)] // Tests unwrap: a panic is a failure with its message.
 
+mod common;
+
 use burn::backend::{Autodiff, NdArray};
-use m2dm_core::dataset::texts::Caption;
-use m2dm_core::dataset::{MotionDataset, RawClip};
-use m2dm_core::normalize::MeanStd;
+use common::{config, dataset};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_core::synth::{SynthConfig, generate_clip};
-use m2dm_core::{Features, MotionLayout};
-use m2dm_vq::VqVaeConfig;
 use m2dm_vq::train::{DeadCodeRestart, VqTrainConfig, load_run, tokenize, train};
 
 type B = Autodiff<NdArray<f32>>;
-
-/// The ndarray backend's RNG is global: tests that seed it and compare runs must not overlap.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn dataset(clips: std::ops::Range<usize>) -> MotionDataset {
-    let layout = MotionLayout::HUMANML3D;
-    let synth = SynthConfig::new(32, 5);
-    let raw: Vec<RawClip> = clips
-        .map(|i| {
-            let clip = generate_clip(&synth, i).unwrap();
-            let features: Features = clip.features().unwrap();
-            let captions = clip.captions.iter().map(|c| Caption::parse(&c.to_line()).unwrap()).collect();
-            RawClip { id: clip.id.clone(), features, captions }
-        })
-        .collect();
-    let stats = MeanStd::compute(&layout, raw.iter().map(|c| &c.features)).unwrap();
-    MotionDataset::from_clips(layout, stats, raw).unwrap()
-}
-
-fn config() -> VqTrainConfig {
-    VqTrainConfig {
-        model: VqVaeConfig::tiny(263)
-            .with_width(32)
-            .with_encoder_layers(1)
-            .with_decoder_layers(1)
-            .with_codebook_size(32)
-            .with_code_dim(16)
-            .with_ff_dim(64),
-        window: 16,
-        batch_size: 4,
-        steps: 6,
-        warmup_steps: 2,
-        log_every: 1,
-        val_every: 3,
-        val_batches: 1,
-        checkpoint_every: 3,
-        ..VqTrainConfig::tiny()
-    }
-}
 
 /// With dead-code restarts on, the trainer's own RNG and usage counters must survive the
 /// checkpoint too.
 #[test]
 fn resuming_with_dead_code_restarts_gives_the_same_model() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = common::serial();
     let train_data = dataset(0..8);
     let val_data = dataset(8..10);
     let device = Default::default();
@@ -81,7 +39,7 @@ fn resuming_with_dead_code_restarts_gives_the_same_model() {
 
 #[test]
 fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = common::serial();
     let train_data = dataset(0..8);
     let val_data = dataset(8..10);
     let device = Default::default();
@@ -156,7 +114,7 @@ fn distinct_rows(model: &m2dm_vq::VqVae<NdArray<f32>>) -> usize {
 /// rate too small to move a code keeps the initial codebook.
 #[test]
 fn the_data_initialised_codebook_has_no_duplicate_codes() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = common::serial();
     let train_data = dataset(0..8);
     let val_data = dataset(8..10);
     let device = Default::default();

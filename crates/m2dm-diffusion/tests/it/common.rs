@@ -4,8 +4,11 @@
 
 use std::sync::{Mutex, MutexGuard};
 
+use burn::backend::NdArray;
+use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_diffusion::data::{TokenDataset, TokenExample};
-use m2dm_diffusion::train::DiffusionTrainConfig;
+use m2dm_diffusion::model::Denoise;
+use m2dm_diffusion::train::{DiffusionTrainConfig, load_run};
 
 /// Codebook size of the toy.
 pub const CODES: usize = 16;
@@ -65,4 +68,20 @@ pub fn fresh_dir(group: &str, name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("m2dm-{group}-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     dir
+}
+
+/// The model of the run in `dir`'s `log p(x0 | x_t)` for one fixed noisy sequence at step 40 and the caption "a man
+/// waves his right hand": what its weights decide (run files differ in burn's random parameter ids).
+pub fn predict(dir: &std::path::Path) -> Vec<f32> {
+    type B = NdArray<f32>;
+    let device = Default::default();
+    let trained = load_run::<B>(dir, &device).unwrap();
+    let x_t = Tensor::<B, 2, Int>::from_data(
+        TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
+        &device,
+    );
+    let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
+    let text = trained.model.encode_text(&["a man waves his right hand"], &device).unwrap();
+    let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
+    trained.model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
 }

@@ -2,29 +2,12 @@
 //! train the model one worker trains at the whole batch, to float rounding; worker 0 alone writes the run; and an
 //! interrupted two-worker run resumes to the uninterrupted one.
 
-use crate::common::{N, config, dataset};
+use crate::common::{config, dataset, predict};
 use burn::backend::{Autodiff, NdArray};
-use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_diffusion::model::Denoise;
-use m2dm_diffusion::train::{TextConditioning, load_run, train_parallel};
+use m2dm_diffusion::train::{TextConditioning, train_parallel};
 
-type B = NdArray<f32>;
-type AB = Autodiff<B>;
-
-/// The model's `log p(x0 | x_t)` for a fixed input: what the weights decide.
-fn predict(dir: &std::path::Path) -> Vec<f32> {
-    let device = Default::default();
-    let trained = load_run::<B>(dir, &device).unwrap();
-    let x_t = Tensor::<B, 2, Int>::from_data(
-        TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
-        &device,
-    );
-    let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
-    let text = trained.model.encode_text(&["a man waves his right hand"], &device).unwrap();
-    let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
-    trained.model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
-}
+type AB = Autodiff<NdArray<f32>>;
 
 fn max_difference(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());

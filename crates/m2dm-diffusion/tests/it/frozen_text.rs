@@ -7,9 +7,8 @@ use std::path::{Path, PathBuf};
 
 use crate::common::{N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
-use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_diffusion::model::{Denoise, DiffusionModel};
+use m2dm_diffusion::model::DiffusionModel;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
 use m2dm_diffusion::train::{DiffusionTrainConfig, TextConditioning, load_run, train};
 use m2dm_text::{TextEncoder, TextEncoderChoice};
@@ -133,18 +132,7 @@ fn a_frozen_run_resumes_to_the_same_model_and_refuses_other_conditioning() {
         None,
     )
     .unwrap();
-    let predict = |dir: &Path| {
-        let trained = load_run::<B>(dir, &device).unwrap();
-        let x_t = Tensor::<B, 2, Int>::from_data(
-            TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
-            &device,
-        );
-        let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
-        let text = trained.model.encode_text(&["a man waves his right hand"], &device).unwrap();
-        let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
-        trained.model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
-    };
-    assert_eq!(predict(&whole), predict(&split));
+    assert_eq!(crate::common::predict(&whole), crate::common::predict(&split));
 
     // The config asks for MiniLM; built-in conditioning is refused, and the other way round.
     let other = tmp("other");

@@ -4,9 +4,7 @@
 
 use crate::common::{CODES, N, config, dataset, padded, toy};
 use burn::backend::{Autodiff, NdArray};
-use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::run::{RunDir, Silent};
-use m2dm_diffusion::model::Denoise;
 use m2dm_diffusion::sample::{SampleConfig, SampleRequest, sample};
 use m2dm_diffusion::train::{TextConditioning, load_run, train};
 
@@ -156,19 +154,7 @@ fn resuming_gives_the_same_model_as_an_uninterrupted_run() {
     train::<AB>(&config, &RunDir::resume(&split).unwrap(), &text, None, &data, None, &device, &mut Silent, None)
         .unwrap();
     // Same weights (the files differ only in burn's random parameter ids): the same predictions.
-    let predict = |dir: &std::path::Path| {
-        let trained = load_run::<B>(dir, &device).unwrap();
-        let model = &trained.model;
-        let x_t = Tensor::<B, 2, Int>::from_data(
-            TensorData::new(vec![17i64, 3, 16, 5, 17, 17, 1, 2, 9, 9, 16, 16], [1, N]),
-            &device,
-        );
-        let t = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
-        let text = model.encode_text(&["a man waves his right hand"], &device).unwrap();
-        let drop = Tensor::<B, 1, Bool>::from_data(TensorData::new(vec![false], [1]), &device);
-        model.log_x0(x_t, t, &text, drop).into_data().to_vec::<f32>().unwrap()
-    };
-    assert_eq!(predict(&whole), predict(&split));
+    assert_eq!(crate::common::predict(&whole), crate::common::predict(&split));
     std::fs::remove_dir_all(&whole).unwrap();
     std::fs::remove_dir_all(&split).unwrap();
 }
