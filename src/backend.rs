@@ -74,6 +74,14 @@ pub enum DeviceSpec {
 }
 
 impl DeviceSpec {
+    /// How many workers.
+    pub fn workers(&self) -> usize {
+        match self {
+            DeviceSpec::Count(n) => *n,
+            DeviceSpec::Gpus(gpus) => gpus.len(),
+        }
+    }
+
     /// The device of each worker.
     pub fn devices(&self) -> Vec<Device> {
         match self {

@@ -51,11 +51,7 @@ pub struct DeviceArgs {
 impl DeviceArgs {
     /// That a batch of `batch` items splits evenly over the workers: checked before a new run is created.
     pub(crate) fn check_batch(&self, batch: usize) -> anyhow::Result<()> {
-        let workers = match &self.devices {
-            crate::backend::DeviceSpec::Count(n) => *n,
-            crate::backend::DeviceSpec::Gpus(gpus) => gpus.len(),
-        };
-        let bad = m2dm_core::run::Shard::new(0, workers)?.check_batch("batch_size", batch);
+        let bad = m2dm_core::run::Shard::new(0, self.devices.workers())?.check_batch("batch_size", batch);
         bad.map_err(|bad| anyhow::anyhow!("`{}` {} (--devices)", bad.field, bad.reason))
     }
 

@@ -295,18 +295,6 @@ struct StepFigures {
     perplexity: f64,
 }
 
-/// `n` distinct code vectors from the valid-token latents of `out` ([`LatentPool::draw`]).
-fn sample_latents<B: Backend>(
-    out: &crate::VqOutput<B>,
-    n: usize,
-    rng: &mut rand_chacha::ChaCha8Rng,
-) -> Result<Tensor<B, 2>, Error> {
-    let [_, _, d] = out.latents.dims();
-    let mut pool = LatentPool::new(d);
-    pool.add(out);
-    Ok(Tensor::from_data(TensorData::new(pool.draw(n, rng)?, [n, d]), &out.latents.device()))
-}
-
 /// The features of a batch as a `[batch, frames, dim]` tensor; they are moved out of the batch,
 /// whose lengths, mask and captions stay usable.
 fn batch_tensor<B: Backend>(batch: &mut m2dm_core::dataset::Batch, device: &B::Device) -> Tensor<B, 3> {
@@ -348,13 +336,35 @@ impl<B: AutodiffBackend> VqTrainer<'_, B> {
         Ok(self.collective.sum_values(values, self.device)?)
     }
 
-    /// The usage of the whole batch from this worker's counts.
-    fn sum_counts(&self, counts: Vec<u64>) -> Result<CodebookUsage, Error> {
+    /// The codebook usage of the whole batch from this worker's.
+    fn whole_usage(&self, mine: CodebookUsage) -> Result<CodebookUsage, Error> {
         if self.collective.shard().workers() == 1 {
-            return CodebookUsage::from_counts(counts);
+            return Ok(mine);
         }
-        let summed = self.sum(&counts.iter().map(|&c| c as f64).collect::<Vec<_>>())?;
+        let summed = self.sum(&mine.counts().iter().map(|&c| c as f64).collect::<Vec<_>>())?;
         CodebookUsage::from_counts(summed.into_iter().map(|c| c.round() as u64).collect())
+    }
+
+    /// `n` distinct code vectors drawn from the valid-token latents of the whole batch ([`LatentPool::draw`]):
+    /// each worker fills its `rows` of a zero tensor with its own latents, and the sum over the workers gathers
+    /// them. `token_lengths` are the whole batch's.
+    fn draw_latents(
+        &mut self,
+        out: &crate::VqOutput<B>,
+        rows: std::ops::Range<usize>,
+        token_lengths: &[usize],
+        n: usize,
+    ) -> Result<Tensor<B, 2>, Error> {
+        let [_, tokens, d] = out.latents.dims();
+        let mut values = vec![0f32; token_lengths.len() * tokens * d];
+        let mine: Vec<f32> = out.latents.clone().into_data().iter::<f32>().collect();
+        values[rows.start * tokens * d..][..mine.len()].copy_from_slice(&mine);
+        let data = TensorData::new(values, [token_lengths.len() * tokens * d]);
+        let gathered: Vec<f32> =
+            self.collective.sum(Tensor::from_data(data, self.device))?.into_data().iter().collect();
+        let mut pool = LatentPool::new(d);
+        pool.add_values(&gathered, tokens, token_lengths);
+        Ok(Tensor::from_data(TensorData::new(pool.draw(n, &mut self.rng)?, [n, d]), self.device))
     }
 }
 
@@ -396,7 +406,7 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         let whole = self.batcher.batch_at_step(step).ok_or(Error::Empty("no training batch"))?;
         let shard = self.collective.shard();
         let all_frames: usize = whole.lengths.iter().sum();
-        let whole_token_lengths: Vec<usize> = whole.lengths.iter().map(|n| n.div_ceil(model.rate())).collect();
+        let whole_lengths = whole.lengths.clone();
         let rows = shard.rows(whole.len());
         let mut batch = whole.rows(rows.clone());
         // This worker's part of the whole batch's loss: every term is a mean over valid frames or tokens (or does
@@ -408,8 +418,7 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
         let restart = self.config.dead_code_restart;
         let usage = if log || restart.is_some() {
             let ids = out.ids()?.into_iter().flatten();
-            let counts = CodebookUsage::from_ids(ids, model.codebook_size())?.counts().to_vec();
-            Some(self.sum_counts(counts)?)
+            Some(self.whole_usage(CodebookUsage::from_ids(ids, model.codebook_size())?)?)
         } else {
             None
         };
@@ -432,25 +441,8 @@ impl<B: AutodiffBackend> Trainer<B> for VqTrainer<'_, B> {
             let last_used = &self.last_used;
             let dead: Vec<usize> = (0..last_used.len()).filter(|&k| step + 1 - last_used[k] >= every).collect();
             if !dead.is_empty() {
-                let vectors = if shard.workers() == 1 {
-                    sample_latents(&out, dead.len(), &mut self.rng)?
-                } else {
-                    // The pool of the whole batch's latents: each worker fills its rows, and the sum gathers them.
-                    let [_, tokens, d] = out.latents.dims();
-                    let mut values = vec![0f32; whole_token_lengths.len() * tokens * d];
-                    let mine: Vec<f32> = out.latents.clone().into_data().iter::<f32>().collect();
-                    values[rows.start * tokens * d..][..mine.len()].copy_from_slice(&mine);
-                    let data = TensorData::new(values, [whole_token_lengths.len() * tokens * d]);
-                    let gathered = self.collective.sum(Tensor::from_data(data, self.device))?;
-                    let mut pool = LatentPool::new(d);
-                    pool.add_values(
-                        &gathered.into_data().iter::<f32>().collect::<Vec<_>>(),
-                        tokens,
-                        &whole_token_lengths,
-                    );
-                    let n = dead.len();
-                    Tensor::from_data(TensorData::new(pool.draw(n, &mut self.rng)?, [n, d]), self.device)
-                };
+                let token_lengths: Vec<usize> = whole_lengths.iter().map(|n| n.div_ceil(model.rate())).collect();
+                let vectors = self.draw_latents(&out, rows, &token_lengths, dead.len())?;
                 self.restart = Some((dead, vectors.detach()));
             }
         }
