@@ -49,8 +49,10 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
-    /// That a batch of `batch` items splits evenly over the workers: checked before a new run is created.
-    pub(crate) fn check_batch(&self, batch: usize) -> anyhow::Result<()> {
+    /// That this build can train on the workers, and that a batch of `batch` items splits evenly over them:
+    /// checked before a new run is created.
+    pub(crate) fn check(&self, batch: usize) -> anyhow::Result<()> {
+        m2dm_core::run::parallel::check_available(self.devices.workers())?;
         let bad = m2dm_core::run::Shard::new(0, self.devices.workers())?.check_batch("batch_size", batch);
         bad.map_err(|bad| anyhow::anyhow!("`{}` {} (--devices)", bad.field, bad.reason))
     }

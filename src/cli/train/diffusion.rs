@@ -85,7 +85,7 @@ pub(crate) fn train_diffusion_run(args: &TrainDiffusionArgs) -> anyhow::Result<s
         }
         let (config, text) = diffusion_conditioning::<Backend>(base, &train_data, &backend::device())?;
         config.validate().context("invalid diffusion training config")?;
-        args.devices.check_batch(config.batch_size.min(train_data.len()))?;
+        args.devices.check(config.batch_size.min(train_data.len()))?;
         if args.run.print_config {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(serde_json::Value::Null);

@@ -49,7 +49,7 @@ fn vq_config(args: &TrainVqArgs) -> anyhow::Result<VqTrainConfig> {
         Preset::Paper => VqTrainConfig::paper(args.kind),
     })?;
     config.validate().context("invalid VQ training config")?;
-    args.devices.check_batch(config.batch_size)?;
+    args.devices.check(config.batch_size)?;
     Ok(config)
 }
 

@@ -136,8 +136,20 @@ impl<B: AutodiffBackend> Collective<B> for Solo {
     }
 }
 
-/// Whether this build can train on several workers (the `collective` feature).
-pub const AVAILABLE: bool = cfg!(feature = "collective");
+/// That this build can train on `workers` workers: one always, several with the `collective` feature.
+///
+/// # Errors
+///
+/// [`Error::Collective`], saying how to build it, for several workers without the feature.
+pub fn check_available(workers: usize) -> Result<()> {
+    if workers > 1 && !cfg!(feature = "collective") {
+        return Err(Error::Collective(format!(
+            "{workers} workers asked for, but this m2dm was built without the `collective` feature (cargo build \
+             --features collective)"
+        )));
+    }
+    Ok(())
+}
 
 /// Runs `work` once per device, as the workers of one data-parallel run, and returns what worker 0 returns.
 ///
@@ -173,12 +185,8 @@ mod peers {
         B: AutodiffBackend,
         E: From<Error>,
     {
-        Err(Error::Collective(format!(
-            "{} workers asked for, but this m2dm was built without the `collective` feature (cargo build --features \
-             collective)",
-            devices.len()
-        ))
-        .into())
+        check_available(devices.len())?;
+        Err(Error::Collective("several workers without the `collective` feature".into()).into())
     }
 }
 
