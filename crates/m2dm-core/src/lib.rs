@@ -31,6 +31,7 @@ pub mod layout;
 pub mod nn;
 pub mod normalize;
 pub mod npy;
+pub mod ops;
 pub mod quat;
 pub mod run;
 pub mod skeleton;

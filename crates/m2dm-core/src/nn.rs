@@ -9,6 +9,8 @@
 //! - [`gelu`]: written out, with the exact gradient.
 //! - [`transformer_encoder`]: burn's `TransformerEncoder::forward` through the three above.
 //!
+//! Their products and reshapes are [`crate::ops`]'s, which do not copy their operands on the CPU backend.
+//!
 //! Each gives the layer's function (up to the order of floating-point sums), and its gradients; the tests compare
 //! them with burn's layers. Checkpoints are unaffected: these read the layers' records as they are.
 
@@ -19,6 +21,8 @@ use burn::nn::transformer::{TransformerEncoder, TransformerEncoderLayer};
 use burn::tensor::activation::quiet_softmax;
 use burn::tensor::{Bool, Tensor, backend::Backend};
 
+use crate::ops;
+
 /// `layer` applied to the last dimension of `x` with the leading dimensions flattened into one.
 ///
 /// # Shapes
@@ -26,15 +30,16 @@ use burn::tensor::{Bool, Tensor, backend::Backend};
 /// - `x`: `[d_1, ..., d_{D-1}, in]`
 /// - output: `[d_1, ..., d_{D-1}, out]`
 pub fn linear<B: Backend, const D: usize>(layer: &Linear<B>, x: Tensor<B, D>) -> Tensor<B, D> {
-    if D <= 2 {
-        return layer.forward(x);
-    }
     let dims = x.dims();
     let rows: usize = dims[..D - 1].iter().product();
-    let y = layer.forward(x.reshape([rows, dims[D - 1]])); // [rows, out]
+    let y = ops::matmul(ops::reshape(x, [rows, dims[D - 1]]), layer.weight.val()); // [rows, out]
+    let y = match &layer.bias {
+        Some(bias) => y + bias.val().unsqueeze::<2>(),
+        None => y,
+    };
     let mut out = dims;
     out[D - 1] = y.dims()[1];
-    y.reshape(out)
+    ops::reshape(y, out)
 }
 
 /// The projection `layer` (one of `attention`'s `query`, `key`, `value`) of `x` `[batch, len, dim]` split into the
@@ -45,8 +50,8 @@ pub fn attention_heads<B: Backend>(
     layer: &Linear<B>,
     x: Tensor<B, 3>,
 ) -> Tensor<B, 4> {
-    let [batch, len, dim] = x.dims();
-    layer.forward(x.reshape([batch * len, dim])).reshape([batch, len, attention.n_heads, attention.d_k]).swap_dims(1, 2)
+    let [batch, len, _] = x.dims();
+    ops::reshape(linear(layer, x), [batch, len, attention.n_heads, attention.d_k]).swap_dims(1, 2)
 }
 
 /// burn's `MultiHeadAttention::forward` (its `context` output) for the query `query` `[batch, N, dim]` and the
@@ -69,9 +74,9 @@ pub fn attend<B: Backend>(
     let scale = (attention.d_k as f32).sqrt();
     let query = attention_heads(attention, &attention.query, query);
     let scores = if attention.d_k < keys {
-        query.div_scalar(scale).matmul(key.transpose())
+        ops::matmul(query.div_scalar(scale), key.transpose())
     } else {
-        query.matmul(key.transpose()).div_scalar(scale)
+        ops::matmul(query, key.transpose()).div_scalar(scale)
     };
     let mut scores = attention.dropout.forward(scores); // [batch, heads, N, L]
     if let Some(mask) = mask_pad {
@@ -79,8 +84,8 @@ pub fn attend<B: Backend>(
         scores = scores.mask_fill(mask.reshape([mask_batch, 1, 1, keys]), attention.min_float);
     }
     let weights = if attention.quiet_softmax { quiet_softmax(scores, 3) } else { softmax(scores) };
-    let context = weights.matmul(value).swap_dims(1, 2).reshape([batch * len, dim]);
-    attention.output.forward(context).reshape([batch, len, dim])
+    let context = ops::reshape(ops::matmul(weights, value).swap_dims(1, 2), [batch, len, dim]);
+    linear(&attention.output, context)
 }
 
 /// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))` with the maximum detached (burn's

@@ -37,6 +37,7 @@
 
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
+use m2dm_core::ops;
 
 use crate::{Coefficients, PerCodeSchedule};
 
@@ -440,9 +441,12 @@ pub fn posterior_parts<B: Backend>(
     .exp()
     .swap_dims(1, 2); // [batch or 1, K', 4]
     let sums = if coefficients.dims()[0] == batch {
-        w.clone().matmul(coefficients)
+        ops::matmul(w.clone(), coefficients)
     } else {
-        w.clone().reshape([1, batch * tokens, regular]).matmul(coefficients).reshape([batch, tokens, 4])
+        ops::reshape(
+            ops::matmul(ops::reshape(w.clone(), [1, batch * tokens, regular]), coefficients),
+            [batch, tokens, 4],
+        )
     }; // [batch, tokens, 4]
     let sum = |c: usize| sums.clone().narrow(2, c, 1); // [batch, tokens, 1]
     let (sum_alpha, sum_beta, sum_gamma, sum_mask) = (sum(0), sum(1), sum(2), sum(3));

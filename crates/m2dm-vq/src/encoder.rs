@@ -6,6 +6,7 @@ use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Tensor, backend::Backend};
 use m2dm_core::nn::{gelu, linear, transformer_encoder};
+use m2dm_core::ops;
 
 use crate::VqVaeConfig;
 use crate::sequence::{div_ceil, pad_mask, sinusoids, stage_factors, zero_padding};
@@ -70,7 +71,7 @@ impl<B: Backend> TemporalConv<B> {
         }
         let padded = Tensor::cat(parts, 1); // [batch, len + pads, channels]
         let blocks = (len + self.pad_left + self.pad_right) / self.stride;
-        let grouped = padded.reshape([batch, blocks, self.stride * channels]); // stride frames per block
+        let grouped = ops::reshape(padded, [batch, blocks, self.stride * channels]); // stride frames per block
         let per_window = self.kernel / self.stride; // consecutive blocks per window
         let out_len = blocks + 1 - per_window;
         let windows: Vec<Tensor<B, 3>> =

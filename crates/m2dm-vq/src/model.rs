@@ -2,6 +2,7 @@
 
 use burn::module::{Initializer, Module, Param};
 use burn::tensor::{Int, Tensor, TensorData, backend::Backend};
+use m2dm_core::ops;
 
 use crate::encoder::{MotionDecoder, MotionEncoder};
 use crate::loss::{VqLosses, reconstruction_loss, token_mean};
@@ -345,7 +346,7 @@ impl<B: Backend> VqVae<B> {
     /// The nearest code of every latent, and both as the loss and the decoder see them.
     pub(crate) fn quantize(&self, z: Tensor<B, 3>) -> Result<Quantized<B>, Error> {
         let [batch, tokens, d] = z.dims();
-        let latents = self.normalise(z.reshape([batch * tokens, d])); // [batch·tokens, d]
+        let latents = self.normalise(ops::reshape(z, [batch * tokens, d])); // [batch·tokens, d]
         let table = self.codebook.val().detach(); // the lookup needs no gradient
         let ids = if self.config.l2_normalize {
             nearest_codes(latents.clone().detach(), table)?
@@ -355,8 +356,8 @@ impl<B: Backend> VqVae<B> {
         let codes = self.lookup(ids.clone());
         Ok(Quantized {
             ids: ids.reshape([batch, tokens]),
-            latents: latents.reshape([batch, tokens, d]),
-            codes: codes.reshape([batch, tokens, d]),
+            latents: ops::reshape(latents, [batch, tokens, d]),
+            codes: ops::reshape(codes, [batch, tokens, d]),
         })
     }
 

@@ -6,6 +6,7 @@
 //! normalised codes apart.
 
 use burn::tensor::{Int, Tensor, backend::Backend};
+use m2dm_core::ops;
 
 use crate::Error;
 
@@ -70,7 +71,7 @@ pub fn nearest_codes_euclidean<B: Backend>(
 ) -> Result<Tensor<B, 1, Int>, Error> {
     check_lookup(&z, &codebook)?;
     let code_sq_norms = codebook.clone().square().sum_dim(1).transpose(); // [1, K]
-    let score = z.matmul(codebook.transpose()).mul_scalar(2.0) - code_sq_norms; // [N, K]
+    let score = ops::matmul(z, codebook.transpose()).mul_scalar(2.0) - code_sq_norms; // [N, K]
     Ok(score.argmax(1).squeeze_dim(1))
 }
 
@@ -108,7 +109,7 @@ pub fn orthogonal_loss<B: Backend>(codebook: Tensor<B, 2>) -> Tensor<B, 1> {
     let [codes, _] = codebook.dims();
     let normalized = l2_normalize(codebook); // [K, d]
     let trace = normalized.clone().square().sum(); // [1]
-    let gram = normalized.clone().transpose().matmul(normalized); // [d, d]
+    let gram = ops::matmul(normalized.clone().transpose(), normalized); // [d, d]
     gram.square().sum() - trace.mul_scalar(2.0) + codes as f32
 }
 

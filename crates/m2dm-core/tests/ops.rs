@@ -1,11 +1,11 @@
-//! The two patches of the vendored burn-ndarray (vendor/burn-ndarray/M2DM-PATCH.md): `matmul` reads its operands
-//! through views in place of copying reshapes, and `reshape` shares a standard-layout buffer. These check the
-//! products against a plain triple loop for every layout the models produce (transposed operands, a broadcast
-//! weight, attention's four dimensions, broadcast batch axes), and that a reshaped tensor sharing its buffer is
-//! still copied on write.
+//! `m2dm_core::ops` on the CPU backend: `matmul` reads its operands in place, with their strides, and `reshape`
+//! shares a standard-layout buffer. These check the products against a plain triple loop for every layout the
+//! models produce (transposed operands, a broadcast weight, attention's four dimensions, broadcast batch axes, which
+//! go to burn's own product), and that a reshaped tensor sharing its buffer is still copied on write.
 
 use burn::backend::NdArray;
 use burn::tensor::{Tensor, TensorData};
+use m2dm_core::ops::{matmul, reshape};
 
 type B = NdArray<f32>;
 
@@ -60,16 +60,16 @@ fn products_of_standard_and_transposed_matrices() {
     let a = tensor([m, k], 1);
     let b = tensor([k, n], 2);
     let expected = naive(&floats(a.clone()), &floats(b.clone()), [1, 1], m, k, n);
-    assert_close(&floats(a.clone().matmul(b.clone())), &expected);
+    assert_close(&floats(matmul(a.clone(), b.clone())), &expected);
     // The same products from transposed storage: a strided view on each side.
     let a_t = tensor([k, m], 1).transpose();
     let a_from_t = floats(a_t.clone());
     let b_t = tensor([n, k], 2).transpose();
     let b_from_t = floats(b_t.clone());
     let expected_t = naive(&a_from_t, &b_from_t, [1, 1], m, k, n);
-    assert_close(&floats(a_t.clone().matmul(b_t.clone())), &expected_t);
-    assert_close(&floats(a_t.matmul(tensor([k, n], 2))), &naive(&a_from_t, &floats(b), [1, 1], m, k, n));
-    assert_close(&floats(a.matmul(b_t)), &naive(&floats(tensor([m, k], 1)), &b_from_t, [1, 1], m, k, n));
+    assert_close(&floats(matmul(a_t.clone(), b_t.clone())), &expected_t);
+    assert_close(&floats(matmul(a_t, tensor([k, n], 2))), &naive(&a_from_t, &floats(b), [1, 1], m, k, n));
+    assert_close(&floats(matmul(a, b_t)), &naive(&floats(tensor([m, k], 1)), &b_from_t, [1, 1], m, k, n));
 }
 
 #[test]
@@ -79,11 +79,11 @@ fn batched_products_with_a_broadcast_weight() {
     let x = tensor([batch, m, k], 3);
     let w = tensor([k, n], 4).unsqueeze::<3>();
     let expected = naive(&floats(x.clone()), &floats(w.clone()), [batch, 1], m, k, n);
-    assert_close(&floats(x.clone().matmul(w.clone())), &expected);
+    assert_close(&floats(matmul(x.clone(), w.clone())), &expected);
     // And the other way round, the broadcast side on the left.
     let y = tensor([batch, n, m], 5);
     let v = tensor([k, n], 6).unsqueeze::<3>();
-    assert_close(&floats(v.clone().matmul(y.clone())), &naive(&floats(v), &floats(y), [1, batch], k, n, m));
+    assert_close(&floats(matmul(v.clone(), y.clone())), &naive(&floats(v), &floats(y), [1, batch], k, n, m));
 }
 
 #[test]
@@ -94,14 +94,14 @@ fn attention_products_in_four_dimensions() {
     let key = tensor([batch, heads, keys, d], 8);
     let key_t = key.clone().swap_dims(2, 3); // [batch, heads, d, keys], strided
     let expected = naive(&floats(q.clone()), &floats(key_t.clone()), [batch * heads, batch * heads], len, d, keys);
-    let ours = q.clone().matmul(key_t);
+    let ours = matmul(q.clone(), key_t);
     assert_eq!(ours.dims(), [batch, heads, len, keys]);
     assert_close(&floats(ours), &expected);
 
     // A query of one head against every head: batch axes of size 1 broadcast.
     let one = tensor([batch, 1, len, d], 9);
     let value = tensor([batch, heads, d, keys], 10);
-    let ours = floats(one.clone().matmul(value.clone()));
+    let ours = floats(matmul(one.clone(), value.clone()));
     let (one, value) = (floats(one), floats(value));
     for b in 0..batch {
         let per_batch = naive(
@@ -121,14 +121,14 @@ fn a_reshaped_tensor_that_shares_its_buffer_is_copied_on_write() {
     let a = tensor([4, 6], 11);
     let before = floats(a.clone());
     // The reshape keeps a's buffer; the in-place-capable ops on it must not write into a.
-    let b = a.clone().reshape([2, 12]).add_scalar(1.0).mul_scalar(2.0);
-    let c = a.clone().reshape([24]).neg();
+    let b = reshape(a.clone(), [2, 12]).add_scalar(1.0).mul_scalar(2.0);
+    let c = reshape::<_, 2, 1>(a.clone(), [24]).neg();
     assert_eq!(floats(a.clone()), before);
     let expected_b: Vec<f32> = before.iter().map(|v| (v + 1.0) * 2.0).collect();
     assert_eq!(floats(b), expected_b);
     assert_eq!(floats(c), before.iter().map(|v| -v).collect::<Vec<_>>());
     // A transposed tensor still reshapes to its row-major order.
-    let t = a.clone().transpose().reshape([24]);
+    let t = reshape::<_, 2, 1>(a.clone().transpose(), [24]);
     let expected_t: Vec<f32> =
         (0..6).flat_map(|j| (0..4).map(move |i| (i, j))).map(|(i, j)| before[i * 6 + j]).collect();
     assert_eq!(floats(t), expected_t);

@@ -1,0 +1,263 @@
+//! The kernels of [`super`] for `NdArray<f32>`, and their differentiation for `Autodiff<NdArray<f32>>`.
+//!
+//! Each entry takes the backend's float primitives and gives back the result, or the operands untouched when the
+//! backend is another one (or a tensor is not f32), for the caller to hand to burn.
+
+use std::any::{Any, TypeId};
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, binary, unary};
+use burn::backend::autodiff::{Autodiff, NodeId};
+use burn::backend::ndarray::{NdArray, NdArrayTensor};
+use burn::tensor::backend::{Backend, BackendTypes};
+use ndarray::parallel::prelude::*;
+use ndarray::{ArcArray, Array3, ArrayView2, ArrayViewD, Axis, Ix2, IxDyn};
+
+type Cpu = NdArray<f32>;
+/// `Autodiff<NdArray<f32>>` with burn's default checkpointing (none), the training backend.
+type Trained = Autodiff<Cpu, NoCheckpointing>;
+/// The float primitive of [`Trained`]: burn-autodiff's tensor of [`Cpu`] primitives and a graph node.
+type TrainedTensor = <Trained as BackendTypes>::FloatTensorPrimitive;
+type Array = ArcArray<f32, IxDyn>;
+
+/// `value` as a `U`, when `T` is `U`.
+fn cast<T: 'static, U: 'static>(value: T) -> Result<U, T> {
+    let mut slot = Some(value);
+    match (&mut slot as &mut dyn Any).downcast_mut::<Option<U>>() {
+        Some(same) => Ok(same.take().expect("the slot was filled above")),
+        None => Err(slot.expect("the slot was not taken")),
+    }
+}
+
+fn is<B: 'static, C: 'static>() -> bool {
+    TypeId::of::<B>() == TypeId::of::<C>()
+}
+
+/// The f32 array of `tensor`, or `tensor` when it holds another element type.
+fn array(tensor: NdArrayTensor) -> Result<Array, NdArrayTensor> {
+    match tensor {
+        NdArrayTensor::F32(storage) => Ok(storage.into_shared()),
+        other => Err(other),
+    }
+}
+
+fn both_f32(lhs: &NdArrayTensor, rhs: &NdArrayTensor) -> bool {
+    matches!((lhs, rhs), (NdArrayTensor::F32(_), NdArrayTensor::F32(_)))
+}
+
+/// `lhs · rhs` on [`Cpu`] or [`Trained`]; the operands back otherwise. The batch dimensions are the same (checked
+/// by the caller).
+pub(super) fn matmul<B: Backend>(
+    lhs: B::FloatTensorPrimitive,
+    rhs: B::FloatTensorPrimitive,
+) -> Result<B::FloatTensorPrimitive, (B::FloatTensorPrimitive, B::FloatTensorPrimitive)> {
+    if is::<B, Cpu>() {
+        let (lhs, rhs) = (cast::<_, NdArrayTensor>(lhs), cast::<_, NdArrayTensor>(rhs));
+        if let (Ok(lhs), Ok(rhs)) = (lhs, rhs) {
+            if both_f32(&lhs, &rhs) {
+                return Ok(cast(product(lhs, rhs)).expect("B is NdArray<f32>"));
+            }
+            return Err((cast(lhs).expect("B is NdArray<f32>"), cast(rhs).expect("B is NdArray<f32>")));
+        }
+        unreachable!("NdArray's float primitive is NdArrayTensor");
+    }
+    if is::<B, Trained>() {
+        let (lhs, rhs) = (cast::<_, TrainedTensor>(lhs), cast::<_, TrainedTensor>(rhs));
+        if let (Ok(lhs), Ok(rhs)) = (lhs, rhs) {
+            if both_f32(&lhs.primitive, &rhs.primitive) {
+                return Ok(cast(tracked_product(lhs, rhs)).expect("B is Autodiff<NdArray<f32>>"));
+            }
+            return Err((cast(lhs).expect("B is Autodiff"), cast(rhs).expect("B is Autodiff")));
+        }
+        unreachable!("Autodiff's float primitive is AutodiffTensor");
+    }
+    Err((lhs, rhs))
+}
+
+/// `tensor` in the shape `shape` (as many elements) on [`Cpu`] or [`Trained`]; `tensor` back otherwise.
+pub(super) fn reshape<B: Backend>(
+    tensor: B::FloatTensorPrimitive,
+    shape: &[usize],
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    if is::<B, Cpu>() {
+        let tensor = cast::<_, NdArrayTensor>(tensor).expect("B is NdArray<f32>");
+        return match array(tensor) {
+            Ok(a) => Ok(cast(NdArrayTensor::from(reshaped(a, shape))).expect("B is NdArray<f32>")),
+            Err(other) => Err(cast(other).expect("B is NdArray<f32>")),
+        };
+    }
+    if is::<B, Trained>() {
+        let tensor = cast::<_, TrainedTensor>(tensor).expect("B is Autodiff<NdArray<f32>>");
+        if matches!(tensor.primitive, NdArrayTensor::F32(_)) {
+            return Ok(cast(tracked_reshape(tensor, shape)).expect("B is Autodiff<NdArray<f32>>"));
+        }
+        return Err(cast(tensor).expect("B is Autodiff<NdArray<f32>>"));
+    }
+    Err(tensor)
+}
+
+/// The product of two f32 tensors with the same batch dimensions.
+fn product(lhs: NdArrayTensor, rhs: NdArrayTensor) -> NdArrayTensor {
+    let (Ok(lhs), Ok(rhs)) = (array(lhs), array(rhs)) else {
+        unreachable!("both operands are f32 (checked by the callers)");
+    };
+    NdArrayTensor::from(batched_product(&lhs.view(), &rhs.view()))
+}
+
+/// `a` `[..., m, k]` times `b` `[..., k, n]` (the same leading dimensions), `[..., m, n]`, each output matrix by
+/// one GEMM that reads the operands' matrices where they are, with their strides. Batches run in parallel.
+fn batched_product(a: &ArrayViewD<'_, f32>, b: &ArrayViewD<'_, f32>) -> Array {
+    let d = a.ndim();
+    let (m, n) = (a.shape()[d - 2], b.shape()[d - 1]);
+    let leading = &a.shape()[..d - 2];
+    let batches: usize = leading.iter().product();
+    let mut out = Array3::<f32>::zeros((batches, m, n));
+    if batches == 1 {
+        let mut o = out.index_axis_mut(Axis(0), 0);
+        ndarray::linalg::general_mat_mul(1.0, &matrix(a, 0), &matrix(b, 0), 0.0, &mut o);
+    } else {
+        out.axis_iter_mut(Axis(0)).into_par_iter().enumerate().for_each(|(batch, mut o)| {
+            ndarray::linalg::general_mat_mul(1.0, &matrix(a, batch), &matrix(b, batch), 0.0, &mut o);
+        });
+    }
+    let mut shape = leading.to_vec();
+    shape.extend([m, n]);
+    out.into_shared().into_shape_with_order(IxDyn(&shape)).expect("the output holds batches × m × n elements")
+}
+
+/// The matrix (the last two axes) of `a` at the row-major index `batch` of its leading axes.
+fn matrix<'a>(a: &ArrayViewD<'a, f32>, batch: usize) -> ArrayView2<'a, f32> {
+    let leading = a.ndim() - 2;
+    let mut index = vec![0; leading];
+    let mut rest = batch;
+    for axis in (0..leading).rev() {
+        index[axis] = rest % a.shape()[axis];
+        rest /= a.shape()[axis];
+    }
+    let mut view = a.clone();
+    for i in index {
+        view = view.index_axis_move(Axis(0), i);
+    }
+    view.into_dimensionality::<Ix2>().expect("two axes are left")
+}
+
+/// `a` with its last two axes swapped, a view of the same buffer.
+fn transposed(tensor: NdArrayTensor) -> NdArrayTensor {
+    let Ok(mut a) = array(tensor) else { unreachable!("the operands are f32") };
+    let d = a.ndim();
+    a.swap_axes(d - 2, d - 1);
+    NdArrayTensor::from(a)
+}
+
+/// `a` in the shape `shape`: a standard-layout array keeps its buffer, any other is copied into standard layout.
+fn reshaped(a: Array, shape: &[usize]) -> Array {
+    let a = if a.is_standard_layout() { a } else { a.as_standard_layout().into_owned().into_shared() };
+    a.into_shape_with_order(IxDyn(shape)).expect("the caller checked the number of elements")
+}
+
+/// The product as an operation of the graph: `d lhs = grad · rhsᵀ`, `d rhs = lhsᵀ · grad`, each a product of this
+/// module over transposed views (burn's backward copies both transposes).
+#[derive(Debug)]
+struct Product;
+
+impl Backward<Cpu, 2> for Product {
+    type State = (Option<NodeId>, Option<NodeId>);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let (lhs, rhs) = ops.state;
+        let lhs = lhs.map(|id| checkpointer.retrieve_node_output::<NdArrayTensor>(id));
+        let rhs = rhs.map(|id| checkpointer.retrieve_node_output::<NdArrayTensor>(id));
+        binary::<Cpu, _, _>(
+            ops.parents,
+            ops.node,
+            grads,
+            |grad| product(grad, transposed(rhs.expect("rhs is kept when lhs needs a gradient"))),
+            |grad| product(transposed(lhs.expect("lhs is kept when rhs needs a gradient")), grad),
+        );
+    }
+}
+
+fn tracked_product(lhs: TrainedTensor, rhs: TrainedTensor) -> TrainedTensor {
+    let (lhs_tracked, rhs_tracked) = (lhs.is_tracked(), rhs.is_tracked());
+    match Product.prepare::<NoCheckpointing>([lhs.node.clone(), rhs.node.clone()]).compute_bound().stateful() {
+        OpsKind::Tracked(mut prep) => {
+            // Each operand is kept only for the other's gradient.
+            let lhs_state = rhs_tracked.then(|| prep.checkpoint(&lhs));
+            let rhs_state = lhs_tracked.then(|| prep.checkpoint(&rhs));
+            prep.finish((lhs_state, rhs_state), product(lhs.primitive, rhs.primitive))
+        }
+        OpsKind::UnTracked(prep) => prep.finish(product(lhs.primitive, rhs.primitive)),
+    }
+}
+
+/// The reshape as an operation of the graph: the gradient takes the input's shape back, without a copy.
+#[derive(Debug)]
+struct Reshape;
+
+impl Backward<Cpu, 1> for Reshape {
+    /// The input's shape.
+    type State = Vec<usize>;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let shape = ops.state;
+        unary::<Cpu, _>(ops.parents, ops.node, grads, |grad| match array(grad) {
+            Ok(a) => NdArrayTensor::from(reshaped(a, &shape)),
+            Err(_) => unreachable!("the gradient of an f32 tensor is f32"),
+        });
+    }
+}
+
+fn tracked_reshape(tensor: TrainedTensor, shape: &[usize]) -> TrainedTensor {
+    let Ok(a) = array(tensor.primitive.clone()) else { unreachable!("the caller checked f32") };
+    let input_shape = a.shape().to_vec();
+    let out = NdArrayTensor::from(reshaped(a, shape));
+    match Reshape.prepare::<NoCheckpointing>([tensor.node.clone()]).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => prep.finish(input_shape, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_standard_layout_reshape_keeps_the_buffer_and_another_layout_is_copied_once() {
+        let a: Array = ndarray::Array::from_shape_vec(IxDyn(&[4, 6]), (0..24).map(|i| i as f32).collect())
+            .expect("24 elements")
+            .into_shared();
+        let r = reshaped(a.clone(), &[2, 3, 4]);
+        assert_eq!(r.as_ptr(), a.as_ptr(), "a standard-layout reshape copied its buffer");
+        assert_eq!(r.iter().copied().collect::<Vec<_>>(), a.iter().copied().collect::<Vec<_>>());
+
+        let mut t = a.clone();
+        t.swap_axes(0, 1);
+        let r = reshaped(t.clone(), &[24]);
+        assert_ne!(r.as_ptr(), a.as_ptr());
+        assert_eq!(r.iter().copied().collect::<Vec<_>>(), t.iter().copied().collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_product_reads_transposed_operands_in_place() {
+        // The kernel's GEMM is given the transposed view itself: its result is the product with the transpose.
+        let a = ndarray::Array::from_shape_vec(IxDyn(&[2, 3]), vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).expect("6");
+        let mut at = a.clone().into_shared();
+        at.swap_axes(0, 1); // [3, 2], not standard layout
+        assert!(!at.is_standard_layout());
+        let out = batched_product(&at.view(), &a.view()); // aᵀ a, [3, 3]
+        let expected = [17.0, 22.0, 27.0, 22.0, 29.0, 36.0, 27.0, 36.0, 45.0];
+        assert_eq!(out.shape(), &[3, 3]);
+        assert_eq!(out.iter().copied().collect::<Vec<_>>(), expected);
+    }
+
+    #[test]
+    fn the_backend_is_recognised_by_its_type() {
+        assert!(is::<NdArray<f32>, Cpu>());
+        assert!(is::<Autodiff<NdArray<f32>>, Trained>());
+        assert!(!is::<NdArray<f64>, Cpu>());
+        assert_eq!(cast::<u32, u32>(7), Ok(7));
+        assert_eq!(cast::<u32, i32>(7), Err(7));
+    }
+}
