@@ -32,6 +32,7 @@ pub mod nn;
 pub mod normalize;
 pub mod npy;
 pub mod ops;
+pub mod optim;
 pub mod quat;
 pub mod run;
 pub mod skeleton;

@@ -14,10 +14,10 @@
 use std::time::Instant;
 
 use burn::module::{AutodiffModule, Module};
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::timing::Timing;
 use m2dm_text::Vocabulary;
 use rand::{Rng, SeedableRng};
@@ -252,11 +252,8 @@ pub fn train_step<B: AutodiffBackend>(
     let schedule = LogSchedule::<B>::new(&config.per_code_schedule(None)?, device);
     B::seed(device, config.seed);
     let mut model: TextToTokens<B> = config.model.init(vocabulary.clone(), device)?;
-    let mut optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
-        .init::<B, TextToTokens<B>>();
+    let mut optim =
+        FusedAdam::new((config.weight_decay > 0.0).then_some(config.weight_decay as f32)).init::<B, TextToTokens<B>>();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0xbe7c);
     let mut times = Vec::with_capacity(iters);
     let mut last_loss = f64::NAN;

@@ -23,11 +23,10 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::module::AutodiffModule;
-use burn::optim::AdamConfig;
-use burn::optim::decay::WeightDecayConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::run::{
     Collective, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, run_workers, step_seed,
     train_loop,
@@ -658,11 +657,7 @@ where
     let Some(first) = devices.first() else { return Err(m2dm_core::Error::Collective("no device".into()).into()) };
     let model = model.fork(first);
     run_workers::<B, _, Error, _>(devices, progress, |collective, device, progress| {
-        let optim = AdamConfig::new()
-            .with_beta_1(0.9)
-            .with_beta_2(0.999)
-            .with_weight_decay((config.weight_decay > 0.0).then(|| WeightDecayConfig::new(config.weight_decay as f32)))
-            .init::<B, M>();
+        let optim = FusedAdam::new((config.weight_decay > 0.0).then_some(config.weight_decay as f32)).init::<B, M>();
         let mut trainer = DiffusionTrainer {
             config,
             data,

@@ -8,12 +8,12 @@
 use std::time::Instant;
 
 use burn::module::{AutodiffModule, Module};
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::dataset::{Caption, MotionDataset, RawClip};
 use m2dm_core::normalize::MeanStd;
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::synth::{SynthConfig, generate_clip};
 use m2dm_core::{DatasetKind, MotionLayout};
 use rand::{Rng, SeedableRng};
@@ -66,11 +66,7 @@ pub fn train_step<B: AutodiffBackend>(
     }
     B::seed(device, seed);
     let mut model: VqVae<B> = config.init(device)?;
-    let mut optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_weight_decay(Some(WeightDecayConfig::new(1e-4)))
-        .init::<B, VqVae<B>>();
+    let mut optim = FusedAdam::new(Some(1e-4)).init::<B, VqVae<B>>();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     // Uniform on [−√3, √3): zero mean, unit variance, like normalised features.
     let values: Vec<f32> =

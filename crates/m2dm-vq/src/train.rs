@@ -18,13 +18,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::module::{AutodiffModule, Module};
-use burn::optim::AdamConfig;
-use burn::optim::decay::WeightDecayConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::dataset::{Batcher, MotionDataset};
 use m2dm_core::kinematics_tensor::recover_from_ric;
 use m2dm_core::normalize::MeanStd;
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::run::{
     Checkpoint, Collective, LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule,
     run_workers, train_loop,
@@ -578,11 +577,7 @@ pub fn train_parallel<B: AutodiffBackend>(
     }
     let schedule = config.loop_schedule(batcher.batches_per_epoch());
     run_workers::<B, _, Error, _>(devices, progress, |collective, device, progress| {
-        let optim = AdamConfig::new()
-            .with_beta_1(0.9)
-            .with_beta_2(0.999)
-            .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
-            .init::<B, VqVae<B>>();
+        let optim = FusedAdam::new(Some(config.weight_decay as f32)).init::<B, VqVae<B>>();
         let mut trainer = VqTrainer::<B> {
             config,
             batcher: batcher.clone(),

@@ -15,15 +15,16 @@ use burn::tensor::backend::{Backend, BackendTypes};
 use ndarray::parallel::prelude::*;
 use ndarray::{ArcArray, Array3, ArrayView2, ArrayViewD, Axis, Ix2, IxDyn};
 
-type Cpu = NdArray<f32>;
+/// The CPU backend the kernels are for.
+pub(crate) type Cpu = NdArray<f32>;
 /// `Autodiff<NdArray<f32>>` with burn's default checkpointing (none), the training backend.
 type Trained = Autodiff<Cpu, NoCheckpointing>;
 /// The float primitive of [`Trained`]: burn-autodiff's tensor of [`Cpu`] primitives and a graph node.
 type TrainedTensor = <Trained as BackendTypes>::FloatTensorPrimitive;
-type Array = ArcArray<f32, IxDyn>;
+pub(crate) type Array = ArcArray<f32, IxDyn>;
 
 /// `value` as a `U`, when `T` is `U`.
-fn cast<T: 'static, U: 'static>(value: T) -> Result<U, T> {
+pub(crate) fn cast<T: 'static, U: 'static>(value: T) -> Result<U, T> {
     let mut slot = Some(value);
     match (&mut slot as &mut dyn Any).downcast_mut::<Option<U>>() {
         Some(same) => Ok(same.take().expect("the slot was filled above")),
@@ -31,12 +32,13 @@ fn cast<T: 'static, U: 'static>(value: T) -> Result<U, T> {
     }
 }
 
-fn is<B: 'static, C: 'static>() -> bool {
+/// Whether `B` is `C`.
+pub(crate) fn is<B: 'static, C: 'static>() -> bool {
     TypeId::of::<B>() == TypeId::of::<C>()
 }
 
 /// The f32 array of `tensor`, or `tensor` when it holds another element type.
-fn array(tensor: NdArrayTensor) -> Result<Array, NdArrayTensor> {
+pub(crate) fn array(tensor: NdArrayTensor) -> Result<Array, NdArrayTensor> {
     match tensor {
         NdArrayTensor::F32(storage) => Ok(storage.into_shared()),
         other => Err(other),

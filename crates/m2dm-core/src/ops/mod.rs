@@ -16,7 +16,7 @@
 //! API has no way to specialise a generic function for one backend.
 
 #[cfg(feature = "ndarray")]
-mod cpu;
+pub(crate) mod cpu;
 
 use burn::tensor::{Tensor, TensorPrimitive, backend::Backend};
 

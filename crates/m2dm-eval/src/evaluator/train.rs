@@ -21,12 +21,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::{Module, Param};
-use burn::optim::AdamConfig;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Tensor, TensorData};
 use m2dm_core::DatasetKind;
 use m2dm_core::dataset::{Batch, Batcher, MotionDataset};
 use m2dm_core::normalize::MeanStd;
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::run::{
     LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
 };
@@ -317,7 +317,7 @@ pub fn train<B: AutodiffBackend>(
             Tensor::<B, 2>::from_data(TensorData::new(vectors, [vocabulary.len(), config.model.dim_word]), device);
         nets.word_vectors.weight = Param::from_tensor(table);
     }
-    let optim = AdamConfig::new().init::<B, EvaluatorNets<B>>();
+    let optim = FusedAdam::new(None).init::<B, EvaluatorNets<B>>();
     let batcher = Batcher::new(train_data, config.batch_size, config.seed)?.drop_last(true);
     if batcher.batches_per_epoch() == 0 {
         return Err(EvaluatorError::InvalidConfig {

@@ -21,11 +21,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::module::{AutodiffModule, Module};
-use burn::optim::{AdamConfig, grad_clipping::GradientClippingConfig};
+use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{ElementConversion as _, Int, Tensor, TensorData};
 use m2dm_core::npy::write_atomic;
+use m2dm_core::optim::FusedAdam;
 use m2dm_core::run::{
     LoopRun, Progress, RunDir, Schedule, StepLoss, Trainer, Warmup, check_schedule, step_seed, train_loop,
 };
@@ -481,7 +482,7 @@ pub fn train<B: AutodiffBackend, E: ErrorModel + ?Sized>(
     let fresh = config.policy.init::<B>(device)?.into_record();
     let policy: MaskingPolicy<B> = config.policy.init(device)?.load_record(fresh);
     let optim =
-        AdamConfig::new().with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init::<B, MaskingPolicy<B>>();
+        FusedAdam::new(None).init::<B, MaskingPolicy<B>>().with_grad_clipping(GradientClippingConfig::Norm(1.0).init());
     let mut trainer = AgentTrainer { config, model, train_data, eval_data, baselines: &baselines, device };
     let at = LoopRun { run, stop_after, started };
     let summary = train_loop(&mut trainer, policy, optim, &config.loop_schedule(), at, device, progress)?;
