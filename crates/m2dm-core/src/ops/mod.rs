@@ -18,7 +18,7 @@
 #[cfg(feature = "ndarray")]
 pub(crate) mod cpu;
 
-use burn::tensor::{Tensor, TensorPrimitive, backend::Backend};
+use burn::tensor::{Tensor, backend::Backend};
 
 /// `lhs.matmul(rhs)`: the product of the matrices in the last two dimensions of `lhs` `[..., m, k]` and `rhs`
 /// `[..., k, n]`, batched over the leading dimensions, `[..., m, n]`.
@@ -75,7 +75,7 @@ fn primitive<B: Backend, const D: usize>(t: Tensor<B, D>) -> B::FloatTensorPrimi
 
 #[cfg(feature = "ndarray")]
 fn tensor<B: Backend, const D: usize>(p: B::FloatTensorPrimitive) -> Tensor<B, D> {
-    Tensor::from_primitive(TensorPrimitive::Float(p))
+    Tensor::from_primitive(burn::tensor::TensorPrimitive::Float(p))
 }
 
 #[cfg(test)]

@@ -23,6 +23,8 @@ use burn::tensor::backend::{AutodiffBackend, Backend};
 
 /// burn's `Adam` with its defaults and an optional weight decay, fused on the CPU backend (see the module).
 #[derive(Clone)]
+// Without the `ndarray` feature only `burn` is used: every update is burn's.
+#[cfg_attr(not(feature = "ndarray"), allow(dead_code))]
 pub struct FusedAdam {
     beta_1: f32,
     beta_2: f32,
@@ -53,6 +55,7 @@ impl FusedAdam {
 
     /// The factors of step `time` (1 for the first): `√(1 − β₂ᵗ) / (1 − β₁ᵗ)` for the first moment and
     /// `ε √(1 − β₂ᵗ)` for the denominator, in f32 as burn computes them.
+    #[cfg_attr(not(feature = "ndarray"), allow(dead_code))]
     fn corrections(&self, time: usize) -> (f32, f32) {
         let time = time as i32;
         let bias_correction2_sqrt = (1.0 - self.beta_2.powi(time)).sqrt();
