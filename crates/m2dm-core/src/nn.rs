@@ -32,11 +32,7 @@ use crate::ops;
 pub fn linear<B: Backend, const D: usize>(layer: &Linear<B>, x: Tensor<B, D>) -> Tensor<B, D> {
     let dims = x.dims();
     let rows: usize = dims[..D - 1].iter().product();
-    let y = ops::matmul(ops::reshape(x, [rows, dims[D - 1]]), layer.weight.val()); // [rows, out]
-    let y = match &layer.bias {
-        Some(bias) => y + bias.val().unsqueeze::<2>(),
-        None => y,
-    };
+    let y = ops::affine(ops::reshape(x, [rows, dims[D - 1]]), layer.weight.val(), layer.bias.as_ref().map(|b| b.val()));
     let mut out = dims;
     out[D - 1] = y.dims()[1];
     ops::reshape(y, out)

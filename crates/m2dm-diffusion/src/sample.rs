@@ -215,6 +215,8 @@ fn sample_with<B: Backend, M: Denoise<B>>(
     x = constraints.hold(x);
 
     let times = config.step_times(schedule.steps());
+    // The model's weights are the same at every step: the CPU backend packs each for its products once.
+    let _frozen = m2dm_core::ops::frozen_weights();
     for pair in times.windows(2) {
         let (t, s) = (pair[0], pair[1]);
         let t_tensor = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![t as i64; batch], [batch]), device);

@@ -78,6 +78,40 @@ pub(super) fn matmul<B: Backend>(
     Err((lhs, rhs))
 }
 
+/// The operands of [`frozen_affine`], handed back.
+type AffineOperands<P> = (P, P, Option<P>);
+
+/// `x · weight + bias` against the weight packed once in the open frozen scope, on [`Cpu`] (inference: not on
+/// [`Trained`]); the operands back otherwise. The shapes fit (checked by the caller).
+pub(super) fn frozen_affine<B: Backend>(
+    x: B::FloatTensorPrimitive,
+    weight: B::FloatTensorPrimitive,
+    bias: Option<B::FloatTensorPrimitive>,
+) -> Result<B::FloatTensorPrimitive, AffineOperands<B::FloatTensorPrimitive>> {
+    if !is::<B, Cpu>() {
+        return Err((x, weight, bias));
+    }
+    let back = |t: NdArrayTensor| cast::<_, B::FloatTensorPrimitive>(t).expect("B is NdArray<f32>");
+    let (x, weight) = (
+        cast::<_, NdArrayTensor>(x).expect("B is NdArray<f32>"),
+        cast::<_, NdArrayTensor>(weight).expect("B is NdArray<f32>"),
+    );
+    let bias = bias.map(|b| cast::<_, NdArrayTensor>(b).expect("B is NdArray<f32>"));
+    if !both_f32(&x, &weight) || bias.as_ref().is_some_and(|b| !matches!(b, NdArrayTensor::F32(_))) {
+        return Err((back(x), back(weight), bias.map(back)));
+    }
+    let (Ok(x), Ok(weight)) = (array(x), array(weight)) else { unreachable!("both are f32 (checked above)") };
+    let bias = bias.map(|b| match array(b) {
+        Ok(b) => b.iter().copied().collect::<Vec<f32>>(),
+        Err(_) => unreachable!("the bias is f32 (checked above)"),
+    });
+    let packed = super::frozen::packed(&weight);
+    let x = x.view().into_dimensionality::<Ix2>().expect("x has two dimensions");
+    let x = x.as_standard_layout(); // a view when it is (as a reshaped input is)
+    let out = super::gemm::product(&x.view(), &packed, bias.as_deref());
+    Ok(back(NdArrayTensor::from(out.into_dyn().into_shared())))
+}
+
 /// `tensor` in the shape `shape` (as many elements) on [`Cpu`] or [`Trained`]; `tensor` back otherwise.
 pub(super) fn reshape<B: Backend>(
     tensor: B::FloatTensorPrimitive,

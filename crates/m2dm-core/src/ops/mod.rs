@@ -14,11 +14,78 @@
 //!
 //! The backend is recognised by its type, at run time: the model code stays generic over `B: Backend`, as burn's
 //! API has no way to specialise a generic function for one backend.
+//!
+//! [`affine`] is a linear layer's `x · W + b`. While a [`frozen_weights`] guard lives (the sampler holds one over
+//! its reverse steps, where the same weights meet 25–100 times), it packs each weight once for a product of our own
+//! on `NdArray<f32>` and reuses the packing ([`gemm`]): matrixmultiply packs the weight again on every call, on one
+//! thread, and that was a fifth of a sampling step.
 
 #[cfg(feature = "ndarray")]
 pub(crate) mod cpu;
+#[cfg(feature = "ndarray")]
+mod frozen;
+#[cfg(feature = "ndarray")]
+mod gemm;
+
+use std::marker::PhantomData;
 
 use burn::tensor::{Tensor, backend::Backend};
+
+/// Declares that no weight changes on this thread while the guard lives, so that [`affine`] may pack each weight it
+/// meets once and keep the packing until the guard (the outermost, as guards nest) is dropped.
+///
+/// A weight is recognised by its buffer, which the packing holds on to, so a weight written to meanwhile becomes a
+/// new buffer (ndarray copies shared arrays on write) and is packed afresh: the guard can change how fast, not what,
+/// [`affine`] computes, to float rounding. The packed copies cost as much memory as the weights they come from. On
+/// backends other than `NdArray<f32>` the guard does nothing.
+#[must_use = "the weights are frozen only while the guard lives"]
+pub fn frozen_weights() -> FrozenWeights {
+    #[cfg(feature = "ndarray")]
+    frozen::enter();
+    FrozenWeights { _thread: PhantomData }
+}
+
+/// The guard of [`frozen_weights`]; not `Send`, as the scope it holds open is its thread's.
+#[derive(Debug)]
+pub struct FrozenWeights {
+    _thread: PhantomData<*const ()>,
+}
+
+impl Drop for FrozenWeights {
+    fn drop(&mut self) {
+        #[cfg(feature = "ndarray")]
+        frozen::leave();
+    }
+}
+
+/// `x · weight + bias`, for `x` `[rows, in]`, `weight` `[in, out]` and `bias` `[out]`: a linear layer.
+///
+/// Inside a [`frozen_weights`] scope on `NdArray<f32>`, the product runs against the weight packed once, with the
+/// bias added as each tile is written; elsewhere it is [`matmul`] and a broadcast sum.
+///
+/// # Panics
+///
+/// When the shapes disagree, as `Tensor::matmul` does.
+pub fn affine<B: Backend>(x: Tensor<B, 2>, weight: Tensor<B, 2>, bias: Option<Tensor<B, 1>>) -> Tensor<B, 2> {
+    #[cfg(feature = "ndarray")]
+    let (x, weight, bias) = {
+        let ([_, inner], [w_in, w_out]) = (x.dims(), weight.dims());
+        let bias_fits = bias.as_ref().is_none_or(|b| b.dims() == [w_out]);
+        if inner == w_in && bias_fits && frozen::active() {
+            match cpu::frozen_affine::<B>(primitive(x), primitive(weight), bias.map(primitive)) {
+                Ok(out) => return tensor(out),
+                Err((x, weight, bias)) => (tensor(x), tensor(weight), bias.map(tensor)),
+            }
+        } else {
+            (x, weight, bias)
+        }
+    };
+    let y = matmul(x, weight);
+    match bias {
+        Some(bias) => y + bias.unsqueeze::<2>(),
+        None => y,
+    }
+}
 
 /// `lhs.matmul(rhs)`: the product of the matrices in the last two dimensions of `lhs` `[..., m, k]` and `rhs`
 /// `[..., k, n]`, batched over the leading dimensions, `[..., m, n]`.
@@ -146,6 +213,44 @@ mod tests {
         assert!(c.grad(&grads).is_none());
         let constant = matmul(c.clone().detach(), c.transpose().detach());
         assert!(!constant.is_require_grad());
+    }
+
+    /// Inside a frozen scope a linear layer's product runs against the weight packed once: the values of the
+    /// unfrozen product to float rounding, one packing per weight however often it is used, none after the scope.
+    #[test]
+    fn a_frozen_weight_is_packed_once_and_gives_the_same_products() {
+        let (x, w, b) = (random::<Cpu, 2>([49, 40]), random::<Cpu, 2>([40, 37]), random::<Cpu, 1>([37]));
+        let plain = values(affine(x.clone(), w.clone(), Some(b.clone())));
+        let plain_no_bias = values(affine(x.clone(), w.clone(), None));
+        assert_eq!(frozen::len(), 0);
+        {
+            let _outer = frozen_weights();
+            let first = values(affine(x.clone(), w.clone(), Some(b.clone())));
+            {
+                let _inner = frozen_weights();
+                assert_close(&values(affine(x.clone(), w.clone(), None)), &plain_no_bias, 1e-4);
+            }
+            assert_eq!(frozen::len(), 1, "the inner guard dropped the outer scope's packing");
+            assert_close(&first, &plain, 1e-4);
+            assert_ne!(first, values(affine(x.clone(), w.clone().mul_scalar(2.0), Some(b.clone()))));
+            assert_eq!(frozen::len(), 2, "a new weight is packed afresh");
+        }
+        assert_eq!(frozen::len(), 0, "the packings outlived the scope");
+        assert_eq!(values(affine(x, w, Some(b))), plain);
+    }
+
+    /// A weight written to inside the scope is a new buffer, packed again: the products follow the new values.
+    #[test]
+    fn a_weight_changed_inside_the_scope_is_not_served_stale() {
+        let x = random::<Cpu, 2>([5, 8]);
+        let mut w = random::<Cpu, 2>([8, 3]);
+        let _frozen = frozen_weights();
+        let before = values(affine(x.clone(), w.clone(), None));
+        w = w.add_scalar(1.0);
+        let after = values(affine(x.clone(), w.clone(), None));
+        let expected = values(matmul(x, w));
+        assert_ne!(before, after);
+        assert_close(&after, &expected, 1e-4);
     }
 
     #[test]

@@ -38,7 +38,7 @@ impl<B: Backend> AdaLayerNorm<B> {
     /// - `time`: `[batch, dim]`, the activated timestep embedding (SiLU already applied)
     /// - output: `[batch, tokens, dim]`
     pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>) -> Tensor<B, 3> {
-        let mut parts = self.modulation.forward(time.clone()).unsqueeze_dim::<3>(1).chunk(2, 2); // 2 × [batch, 1, dim]
+        let mut parts = linear(&self.modulation, time.clone()).unsqueeze_dim::<3>(1).chunk(2, 2); // 2 × [batch, 1, dim]
         let shift = parts.pop().expect("two chunks");
         let scale = parts.pop().expect("two chunks");
         let (var, mean) = x.clone().var_mean_bias(2); // [batch, tokens, 1] each

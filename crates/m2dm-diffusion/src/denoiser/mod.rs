@@ -330,8 +330,8 @@ impl<B: Backend> Denoiser<B> {
 
         let position = self.position.val().narrow(0, 0, n).unsqueeze::<3>(); // [1, N, dim]
         let mut x = self.token_embedding.forward(x_t) + position; // [batch, N, dim]
-        let time = self.time_in.forward(timestep_sinusoid(t, self.dim)); // [batch, dim]
-        let time = silu(self.time_out.forward(silu(time))); // what every AdaLN reads
+        let time = linear(&self.time_in, timestep_sinusoid(t, self.dim)); // [batch, dim]
+        let time = silu(linear(&self.time_out, silu(time))); // what every AdaLN reads
         assert_eq!(context.cross.len(), self.blocks.len(), "denoiser: the text context is for another model");
         for (block, cross) in self.blocks.iter().zip(&context.cross) {
             x = block.forward(x, &time, context, cross);
