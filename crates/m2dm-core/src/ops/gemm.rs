@@ -66,11 +66,6 @@ impl PackedWeight {
         Self { k, n, panels }
     }
 
-    /// `[k, n]`.
-    pub(crate) fn dim(&self) -> (usize, usize) {
-        (self.k, self.n)
-    }
-
     fn panel(&self, p: usize) -> &[f32] {
         &self.panels[p * self.k * NR..(p + 1) * self.k * NR]
     }
@@ -267,7 +262,7 @@ mod tests {
             let w = matrix(k, n, 2);
             let bias: Vec<f32> = (0..n).map(|j| j as f32 * 0.25 - 1.0).collect();
             let packed = PackedWeight::new(&w.view());
-            assert_eq!(packed.dim(), (k, n));
+            assert_eq!((packed.k, packed.n, packed.panels.len()), (k, n, n.div_ceil(NR) * k * NR));
             assert_close(&product(&x.view(), &packed, None), &reference(&x, &w, None), k);
             assert_close(&product(&x.view(), &packed, Some(&bias)), &reference(&x, &w, Some(&bias)), k);
         }

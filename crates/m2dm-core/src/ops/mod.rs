@@ -17,7 +17,7 @@
 //!
 //! [`affine`] is a linear layer's `x · W + b`. While a [`frozen_weights`] guard lives (the sampler holds one over
 //! its reverse steps, where the same weights meet 25–100 times), it packs each weight once for a product of our own
-//! on `NdArray<f32>` and reuses the packing ([`gemm`]): matrixmultiply packs the weight again on every call, on one
+//! on `NdArray<f32>` and reuses the packing (`ops/gemm.rs`): matrixmultiply packs the weight again on every call, on one
 //! thread, and that was a fifth of a sampling step.
 
 #[cfg(feature = "ndarray")]
@@ -218,6 +218,7 @@ mod tests {
     /// Inside a frozen scope a linear layer's product runs against the weight packed once: the values of the
     /// unfrozen product to float rounding, one packing per weight however often it is used, none after the scope.
     #[test]
+    #[cfg(feature = "ndarray")]
     fn a_frozen_weight_is_packed_once_and_gives_the_same_products() {
         let (x, w, b) = (random::<Cpu, 2>([49, 40]), random::<Cpu, 2>([40, 37]), random::<Cpu, 1>([37]));
         let plain = values(affine(x.clone(), w.clone(), Some(b.clone())));
