@@ -40,20 +40,14 @@ impl PackedWeight {
         if k == 0 {
             return Self { k, n, panels };
         }
-        // Row-major (a layer's weight) and column-major (its transpose, in a backward pass) read their slices; any
-        // other layout goes element by element.
-        let (row_major, column_major) = (w.as_slice(), w.t().to_slice());
+        // A row-major weight (a layer's, as burn stores it) copies slices of its rows; any other layout goes
+        // element by element.
+        let row_major = w.as_slice();
         panels.par_chunks_mut(k * NR).enumerate().for_each(|(p, panel)| {
             let (start, end) = (p * NR, ((p + 1) * NR).min(n));
             if let Some(data) = row_major {
                 for (row, out) in data.chunks_exact(n).zip(panel.chunks_exact_mut(NR)) {
                     out[..end - start].copy_from_slice(&row[start..end]);
-                }
-            } else if let Some(data) = column_major {
-                for (j, column) in data.chunks_exact(k).enumerate().take(end).skip(start) {
-                    for (out, &v) in panel.chunks_exact_mut(NR).zip(column) {
-                        out[j - start] = v;
-                    }
                 }
             } else {
                 for (row, out) in w.rows().into_iter().zip(panel.chunks_exact_mut(NR)) {
@@ -128,8 +122,7 @@ fn block(
         for p in panels.clone() {
             let panel = &w.panel(p)[k0 * NR..k1 * NR];
             let (col0, width) = ((p - first) * NR, NR.min(w.n - p * NR));
-            // The bias goes in with the first slice of k, and each later slice adds to what is there.
-            let bias = if k0 == 0 { bias.map(|b| &b[p * NR..p * NR + width]) } else { None };
+            let bias = bias.map(|b| &b[p * NR..p * NR + width]);
             for (tile, r) in rows.chunks(MR).zip((0..).step_by(MR)) {
                 let mut slices: [&[f32]; MR] = [&[]; MR];
                 for (slice, row) in slices.iter_mut().zip(tile) {
@@ -139,10 +132,13 @@ fn block(
                 for (i, values) in acc.iter().enumerate().take(tile.len()) {
                     let mut row = out.row_mut(r + i);
                     let dest = &mut row.as_slice_mut().expect("a row of a row-major block")[col0..col0 + width];
-                    match bias {
-                        _ if k0 > 0 => dest.iter_mut().zip(values).for_each(|(d, v)| *d += v),
-                        Some(b) => dest.iter_mut().zip(values).zip(b).for_each(|((d, v), b)| *d = v + b),
-                        None => dest.copy_from_slice(&values[..width]),
+                    // The first slice of k writes (with the bias), each later one adds to what is there.
+                    if k0 > 0 {
+                        dest.iter_mut().zip(values).for_each(|(d, v)| *d += v);
+                    } else if let Some(b) = bias {
+                        dest.iter_mut().zip(values).zip(b).for_each(|((d, v), b)| *d = v + b);
+                    } else {
+                        dest.copy_from_slice(&values[..width]);
                     }
                 }
             }
