@@ -19,6 +19,7 @@ pub mod bench;
 pub mod data;
 pub mod denoiser;
 pub mod error;
+mod host_step;
 pub mod loss;
 pub mod model;
 pub mod process;

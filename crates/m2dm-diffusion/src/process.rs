@@ -48,7 +48,7 @@ pub const LOG_ZERO: f32 = -70.0;
 /// Relative log-probability below which [`sample_categorical`] treats a category as impossible (`exp(-35) ≈ 6e-16`,
 /// below what an f32 cumulative sum near 1 can resolve). This keeps clamped zeros ([`LOG_ZERO`]) from ever being
 /// drawn, even for a uniform number of exactly 0.
-const NEGLIGIBLE_LOG_PROB: f32 = LOG_ZERO / 2.0;
+pub(crate) const NEGLIGIBLE_LOG_PROB: f32 = LOG_ZERO / 2.0;
 
 /// `ln x` clamped from below to [`LOG_ZERO`] (`LOG_ZERO` for `x ≤ 0`), computed in f64.
 fn clamped_ln(x: f64) -> f32 {
@@ -107,20 +107,45 @@ pub struct LogCoefficients<B: Backend> {
     pub keep: Tensor<B, 3>,
 }
 
-impl<B: Backend> LogCoefficients<B> {
-    /// Uploads one set of coefficients per regular category as `[1, 1, K']` tensors.
-    fn from_coefficients(coefficients: &[Coefficients], device: &B::Device) -> Self {
-        let upload = |f: &dyn Fn(&Coefficients) -> f64| {
-            let values: Vec<f32> = coefficients.iter().map(|c| clamped_ln(f(c))).collect();
-            Tensor::from_data(TensorData::new(values, [1, 1, coefficients.len()]), device)
-        };
+/// The values of [`LogCoefficients`] on the host: one f32 log per regular category, as the tensors hold them.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct CoefficientLogs {
+    pub(crate) alpha: Vec<f32>,
+    pub(crate) beta: Vec<f32>,
+    pub(crate) gamma: Vec<f32>,
+    pub(crate) keep: Vec<f32>,
+}
+
+impl CoefficientLogs {
+    /// The logs of one set of coefficients per regular category, each computed in f64 and rounded once.
+    fn new(coefficients: &[Coefficients]) -> Self {
+        let logs = |f: &dyn Fn(&Coefficients) -> f64| coefficients.iter().map(|c| clamped_ln(f(c))).collect();
         Self {
-            alpha: upload(&|c| c.alpha),
-            beta: upload(&|c| c.beta),
-            gamma: upload(&|c| c.gamma),
-            keep: upload(&|c| c.alpha + c.beta),
+            alpha: logs(&|c| c.alpha),
+            beta: logs(&|c| c.beta),
+            gamma: logs(&|c| c.gamma),
+            keep: logs(&|c| c.alpha + c.beta),
         }
     }
+
+    /// Uploads the logs as `[1, 1, K']` tensors.
+    fn upload<B: Backend>(&self, device: &B::Device) -> LogCoefficients<B> {
+        let upload = |values: &[f32]| Tensor::from_data(TensorData::new(values.to_vec(), [1, 1, values.len()]), device);
+        LogCoefficients {
+            alpha: upload(&self.alpha),
+            beta: upload(&self.beta),
+            gamma: upload(&self.gamma),
+            keep: upload(&self.keep),
+        }
+    }
+}
+
+/// A [`Transition`] for the whole batch on the host ([`LogSchedule::jump_logs`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct TransitionLogs {
+    pub(crate) at_t: CoefficientLogs,
+    pub(crate) at_s: CoefficientLogs,
+    pub(crate) step: CoefficientLogs,
 }
 
 impl<B: Backend> LogCoefficients<B> {
@@ -293,13 +318,27 @@ impl<B: Backend> LogSchedule<B> {
     ///
     /// Unless `s < t ≤ T`.
     pub fn jump(&self, t: usize, s: usize) -> Transition<B> {
+        let logs = self.jump_logs(t, s);
+        Transition {
+            at_t: logs.at_t.upload(&self.device),
+            at_s: logs.at_s.upload(&self.device),
+            step: logs.step.upload(&self.device),
+        }
+    }
+
+    /// The values of [`jump`](Self::jump)`(t, s)` on the host, for the sampler's host step.
+    ///
+    /// # Panics
+    ///
+    /// Unless `s < t ≤ T`.
+    pub(crate) fn jump_logs(&self, t: usize, s: usize) -> TransitionLogs {
         assert!(s < t && t <= self.steps(), "a jump needs 0 <= s < t <= T = {}, got s = {s}, t = {t}", self.steps());
         let regular = self.num_regular();
         let coefficients = |f: &dyn Fn(usize) -> Coefficients| {
             let values: Vec<Coefficients> = (0..regular).map(f).collect();
-            LogCoefficients::from_coefficients(&values, &self.device)
+            CoefficientLogs::new(&values)
         };
-        Transition {
+        TransitionLogs {
             at_t: coefficients(&|k| self.schedule.cumulative(k, t)),
             at_s: coefficients(&|k| self.schedule.cumulative(k, s)),
             step: coefficients(&|k| self.schedule.jump(k, s, t)),

@@ -30,6 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::host_step::{self, StepConstants, StepInputs};
 use crate::model::Denoise;
 use crate::process::{LOG_ZERO, LogSchedule, posterior, sample_categorical};
 
@@ -133,6 +134,7 @@ pub fn sample<B: Backend, M: Denoise<B>>(
         requests,
         config,
         Noise::Shared(Box::new(ChaCha8Rng::seed_from_u64(config.seed))),
+        Tail::for_backend::<B>(),
         device,
     )
 }
@@ -155,7 +157,7 @@ pub fn sample_seeded<B: Backend, M: Denoise<B>>(
         return Err(Error::Sampling(format!("{} seeds for {} requests", seeds.len(), requests.len())));
     }
     let streams = seeds.iter().map(|&s| ChaCha8Rng::seed_from_u64(s)).collect();
-    sample_with(model, schedule, requests, config, Noise::PerRequest(streams), device)
+    sample_with(model, schedule, requests, config, Noise::PerRequest(streams), Tail::for_backend::<B>(), device)
 }
 
 /// Where the uniform numbers of the reverse chain come from.
@@ -167,15 +169,35 @@ enum Noise {
 }
 
 impl Noise {
-    /// One uniform number per position of each of `batch` rows of `n`, `[batch, n]`.
-    fn uniforms<B: Backend>(&mut self, batch: usize, n: usize, device: &B::Device) -> Tensor<B, 2> {
-        let values: Vec<f32> = match self {
+    /// One uniform number per position of each of `batch` rows of `n`, row-major.
+    fn draw(&mut self, batch: usize, n: usize) -> Vec<f32> {
+        match self {
             Noise::Shared(rng) => (0..batch * n).map(|_| rng.random::<f32>()).collect(),
             Noise::PerRequest(streams) => {
                 streams.iter_mut().flat_map(|rng| (0..n).map(|_| rng.random::<f32>()).collect::<Vec<_>>()).collect()
             }
-        };
-        Tensor::from_data(TensorData::new(values, [batch, n]), device)
+        }
+    }
+
+    /// [`draw`](Self::draw) as a tensor `[batch, n]`.
+    fn uniforms<B: Backend>(&mut self, batch: usize, n: usize, device: &B::Device) -> Tensor<B, 2> {
+        Tensor::from_data(TensorData::new(self.draw(batch, n), [batch, n]), device)
+    }
+}
+
+/// Where a reverse step goes from `log p(x0)` to the next ids.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Tail {
+    /// Tensor operations on the model's device.
+    Tensor,
+    /// One parallel pass per position on the host ([`host_step`]), for the CPU backend, whose elementwise
+    /// operations run on one thread.
+    Host,
+}
+
+impl Tail {
+    fn for_backend<B: Backend>() -> Self {
+        if m2dm_core::ops::on_cpu::<B>() { Tail::Host } else { Tail::Tensor }
     }
 }
 
@@ -185,6 +207,7 @@ fn sample_with<B: Backend, M: Denoise<B>>(
     requests: &[SampleRequest],
     config: &SampleConfig,
     mut noise: Noise,
+    tail: Tail,
     device: &B::Device,
 ) -> Result<Vec<Sampled>, Error> {
     config.validate(schedule.steps())?;
@@ -201,7 +224,7 @@ fn sample_with<B: Backend, M: Denoise<B>>(
     let batch = requests.len();
     let n = model.max_tokens();
     let num_codes = model.num_codes();
-    let constraints = Constraints::new(requests, n, num_codes, device)?;
+    let constraints = Constraints::new(requests, n, num_codes, tail, device)?;
     let texts: Vec<&str> = requests.iter().map(|r| r.text.as_str()).collect();
     let text = model.encode_text(&texts, device)?;
     let guided = config.guidance != 1.0;
@@ -213,6 +236,10 @@ fn sample_with<B: Backend, M: Denoise<B>>(
     let prior = schedule.log_prior().expand([batch, n, num_codes + 2]);
     let mut x = sample_categorical(prior, noise.uniforms(batch, n, device));
     x = constraints.hold(x);
+    let mut x_host = match tail {
+        Tail::Host => ids_on_host(x.clone())?,
+        Tail::Tensor => Vec::new(),
+    };
 
     let times = config.step_times(schedule.steps());
     // The model's weights are the same at every step: the CPU backend packs each for its products once.
@@ -233,7 +260,27 @@ fn sample_with<B: Backend, M: Denoise<B>>(
             model.log_x0_with_context(x.clone(), t_tensor, &context)
         };
         let log_x0 = reshape_x0(log_x0, config.temperature, config.truncation);
-        let log_x0 = log_softmax(log_x0 + constraints.bias.clone(), 2);
+        if tail == Tail::Host {
+            let log_x0 = log_x0
+                .into_data()
+                .convert::<f32>()
+                .into_vec::<f32>()
+                .map_err(|e| Error::Sampling(format!("reading log p(x0) at step {t}: {e:?}")))?;
+            let step = (s > 0).then(|| StepConstants::new(&schedule.jump_logs(t, s)));
+            let inputs = StepInputs {
+                log_x0: &log_x0,
+                bias: &constraints.bias_host,
+                x_t: &x_host,
+                uniforms: &noise.draw(batch, n),
+                held: &constraints.held_host,
+            };
+            x_host = host_step::next_ids(inputs, num_codes + 1, step.as_ref());
+            let ids: Vec<i64> = x_host.iter().map(|&id| i64::from(id)).collect();
+            x = Tensor::from_data(TensorData::new(ids, [batch, n]), device);
+            continue;
+        }
+        let bias = constraints.bias.clone().expect("the tensor step has the bias on the device");
+        let log_x0 = log_softmax(log_x0 + bias, 2);
         let log_next = if s == 0 {
             // The last step draws x0 itself; [MASK] has no mass.
             let mask_column = Tensor::full([batch, n, 1], LOG_ZERO, device);
@@ -245,16 +292,24 @@ fn sample_with<B: Backend, M: Denoise<B>>(
         x = constraints.hold(x);
     }
 
-    let ids = x.into_data().convert::<i64>();
-    let ids = ids.as_slice::<i64>().map_err(|e| Error::Sampling(format!("reading sampled ids: {e:?}")))?;
+    let ids = match tail {
+        Tail::Host => x_host,
+        Tail::Tensor => ids_on_host(x)?,
+    };
     Ok(ids
         .chunks(n)
         .map(|row| {
-            let ids: Vec<u32> = row.iter().map(|&v| v as u32).collect();
-            let end = ids.iter().position(|&v| v as usize == num_codes).unwrap_or(n);
-            Sampled { tokens: ids[..end].to_vec(), ids }
+            let end = row.iter().position(|&v| v as usize == num_codes).unwrap_or(n);
+            Sampled { tokens: row[..end].to_vec(), ids: row.to_vec() }
         })
         .collect())
+}
+
+/// The ids of `x`, row-major.
+fn ids_on_host<B: Backend>(x: Tensor<B, 2, Int>) -> Result<Vec<u32>, Error> {
+    let ids = x.into_data().convert::<i64>();
+    let ids = ids.as_slice::<i64>().map_err(|e| Error::Sampling(format!("reading sampled ids: {e:?}")))?;
+    Ok(ids.iter().map(|&v| v as u32).collect())
 }
 
 /// `log p = log p_∅ + w·(log p_text − log p_∅)`, renormalised over the last dimension.
@@ -283,15 +338,25 @@ pub fn reshape_x0<B: Backend>(log_x0: Tensor<B, 3>, temperature: f32, truncation
 
 /// Length and inpainting constraints of a batch.
 struct Constraints<B: Backend> {
-    /// Added to `log p(x0)` `[B, N, K']`: `LOG_ZERO` on barred categories.
-    bias: Tensor<B, 3>,
+    /// Added to `log p(x0)` `[B, N, K']`: `LOG_ZERO` on barred categories; on the device for the tensor step
+    /// (`None` for the host step).
+    bias: Option<Tensor<B, 3>>,
     /// Held ids, `[B, N]`, and where they apply.
     held_ids: Tensor<B, 2, Int>,
     held: Tensor<B, 2, Bool>,
+    /// The bias and the held ids on the host, for the host step.
+    bias_host: Vec<f32>,
+    held_host: Vec<Option<u32>>,
 }
 
 impl<B: Backend> Constraints<B> {
-    fn new(requests: &[SampleRequest], n: usize, num_codes: usize, device: &B::Device) -> Result<Self, Error> {
+    fn new(
+        requests: &[SampleRequest],
+        n: usize,
+        num_codes: usize,
+        tail: Tail,
+        device: &B::Device,
+    ) -> Result<Self, Error> {
         let regular = num_codes + 1;
         let pad = num_codes;
         let batch = requests.len();
@@ -324,10 +389,17 @@ impl<B: Backend> Constraints<B> {
                 hold(pos, id as usize);
             }
         }
+        let held_host = held.iter().zip(&held_ids).map(|(&held, &id)| held.then_some(id as u32)).collect();
+        let (bias, bias_host) = match tail {
+            Tail::Tensor => (Some(Tensor::from_data(TensorData::new(bias, [batch, n, regular]), device)), Vec::new()),
+            Tail::Host => (None, bias),
+        };
         Ok(Self {
-            bias: Tensor::from_data(TensorData::new(bias, [batch, n, regular]), device),
+            bias,
             held_ids: Tensor::from_data(TensorData::new(held_ids, [batch, n]), device),
             held: Tensor::from_data(TensorData::new(held, [batch, n]), device),
+            bias_host,
+            held_host,
         })
     }
 
@@ -526,5 +598,99 @@ mod tests {
         let known = SampleRequest { known: vec![(0, 4)], ..SampleRequest::new("a") };
         assert!(sample(&oracle, &schedule, &[known], &config, &device).is_err());
         assert!(sample(&oracle, &setup(4), &[SampleRequest::new("a")], &config, &device).is_err());
+    }
+
+    /// A model with spread-out, changing answers: `log p(x0)` a wave over the categories whose phase moves with the
+    /// position, its current id, the step and the text, so that every step's draws depend on the last.
+    struct Wave {
+        codes: usize,
+        tokens: usize,
+    }
+
+    impl Denoise<TestBackend> for Wave {
+        type Context = Tensor<TestBackend, 1, Bool>;
+
+        fn num_codes(&self) -> usize {
+            self.codes
+        }
+        fn max_tokens(&self) -> usize {
+            self.tokens
+        }
+        fn encode_text(
+            &self,
+            texts: &[&str],
+            device: &burn::tensor::Device<TestBackend>,
+        ) -> Result<TextFeatures<TestBackend>, Error> {
+            Oracle { cond: vec![], uncond: vec![], codes: self.codes }.encode_text(texts, device)
+        }
+        fn context(
+            &self,
+            _text: &TextFeatures<TestBackend>,
+            drop_text: Tensor<TestBackend, 1, Bool>,
+        ) -> Tensor<TestBackend, 1, Bool> {
+            drop_text
+        }
+        fn log_x0_with_context(
+            &self,
+            x_t: Tensor<TestBackend, 2, Int>,
+            t: Tensor<TestBackend, 1, Int>,
+            drop_text: &Tensor<TestBackend, 1, Bool>,
+        ) -> Tensor<TestBackend, 3> {
+            let [batch, n] = x_t.dims();
+            let regular = self.codes + 1;
+            let ids: Vec<i64> = x_t.into_data().convert::<i64>().iter::<i64>().collect();
+            let steps: Vec<i64> = t.into_data().convert::<i64>().iter::<i64>().collect();
+            let drops: Vec<bool> = drop_text.clone().into_data().iter::<bool>().collect();
+            let mut values = Vec::with_capacity(batch * n * regular);
+            for b in 0..batch {
+                for pos in 0..n {
+                    let phase = 0.37 * pos as f32 + 0.011 * ids[b * n + pos] as f32 + 0.05 * steps[b] as f32;
+                    let phase = phase + if drops[b] { 1.1 } else { 0.0 };
+                    values.extend((0..regular).map(|k| 2.5 * (0.21 * k as f32 + phase).sin()));
+                }
+            }
+            let logits = Tensor::from_data(TensorData::new(values, [batch, n, regular]), &Default::default());
+            log_softmax(logits, 2)
+        }
+    }
+
+    /// The host step and the tensor step sample the same ids, with every setting that reaches the step: free and
+    /// fixed lengths, known tokens, guidance, temperature, truncation, full and fast chains, shared and per-request
+    /// streams.
+    #[test]
+    fn the_host_and_the_tensor_step_sample_the_same_ids() {
+        let model = Wave { codes: 40, tokens: 12 };
+        let schedule = setup(40);
+        let device = Default::default();
+        let requests = vec![
+            SampleRequest::new("free"),
+            SampleRequest { length: Some(5), ..SampleRequest::new("five") },
+            SampleRequest { known: vec![(0, 3), (4, 40), (7, 11)], ..SampleRequest::new("known") },
+        ];
+        let configs = [
+            SampleConfig { steps: Some(25), seed: 1, ..SampleConfig::default() },
+            SampleConfig { steps: None, seed: 2, ..SampleConfig::default() },
+            SampleConfig { steps: Some(10), guidance: 2.5, temperature: 0.7, truncation: 0.9, seed: 3 },
+        ];
+        let mut differing = 0;
+        for config in &configs {
+            let run = |tail: Tail, seeded: bool| {
+                let noise = if seeded {
+                    Noise::PerRequest((7..10).map(ChaCha8Rng::seed_from_u64).collect())
+                } else {
+                    Noise::Shared(Box::new(ChaCha8Rng::seed_from_u64(config.seed)))
+                };
+                sample_with(&model, &schedule, &requests, config, noise, tail, &device).expect("sampled")
+            };
+            for seeded in [false, true] {
+                let (host, tensor) = (run(Tail::Host, seeded), run(Tail::Tensor, seeded));
+                assert_eq!(host, tensor, "{config:?}, per-request streams: {seeded}");
+                differing += usize::from(host[0].ids != run(Tail::Host, !seeded)[0].ids);
+            }
+            let first = &run(Tail::Host, false);
+            assert_eq!(first[1].tokens.len(), 5);
+            assert_eq!((first[2].ids[0], first[2].ids[4], first[2].ids[7]), (3, 40, 11));
+        }
+        assert!(differing > 0, "the streams never mattered: the comparison would not see a wrong draw");
     }
 }

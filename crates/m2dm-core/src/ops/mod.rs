@@ -58,6 +58,16 @@ impl Drop for FrozenWeights {
     }
 }
 
+/// Whether `B` is the CPU backend of this module's kernels, `NdArray<f32>` (without autodiff): where a caller may
+/// rather read a tensor's values on the host and loop over them in parallel than run a chain of the backend's
+/// elementwise operations, which burn-ndarray runs on one thread. Always `false` without the `ndarray` feature.
+pub fn on_cpu<B: Backend>() -> bool {
+    #[cfg(feature = "ndarray")]
+    return cpu::is::<B, cpu::Cpu>();
+    #[cfg(not(feature = "ndarray"))]
+    false
+}
+
 /// `x · weight + bias`, for `x` `[rows, in]`, `weight` `[in, out]` and `bias` `[out]`: a linear layer.
 ///
 /// Inside a [`frozen_weights`] scope on `NdArray<f32>`, the product runs against the weight packed once, with the
