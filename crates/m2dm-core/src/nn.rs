@@ -93,9 +93,10 @@ fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 
 /// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same
 /// operations, so its forward is the same and its gradient is autodiff's through `erf`, which is exact (burn's own
-/// backward differentiates the tanh approximation instead) and cheaper on ndarray.
+/// backward differentiates the tanh approximation instead) and cheaper on ndarray. Without autodiff on the CPU
+/// backend it is [`ops::gelu`]'s one parallel pass, with the same values.
 pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
-    (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
+    ops::gelu(x)
 }
 
 /// burn's [`TransformerEncoder::forward`] of `x` `[batch, len, d_model]` with the padding mask `mask_pad`

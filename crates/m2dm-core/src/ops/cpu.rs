@@ -134,6 +134,30 @@ pub(super) fn reshape<B: Backend>(
     Err(tensor)
 }
 
+/// GELU of `tensor` on [`Cpu`] in one parallel pass, in place when the buffer is not shared; `tensor` back on any
+/// other backend (or element type). Each element is [`gelu_of`].
+pub(super) fn gelu<B: Backend>(
+    tensor: B::FloatTensorPrimitive,
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    if !is::<B, Cpu>() {
+        return Err(tensor);
+    }
+    let tensor = cast::<_, NdArrayTensor>(tensor).expect("B is NdArray<f32>");
+    let mut a = match array(tensor) {
+        Ok(a) => a.into_owned(),
+        Err(other) => return Err(cast(other).expect("B is NdArray<f32>")),
+    };
+    a.par_mapv_inplace(gelu_of);
+    Ok(cast(NdArrayTensor::from(a.into_shared())).expect("B is NdArray<f32>"))
+}
+
+/// `x · (1 + erf(x / √2)) / 2` in the operations and roundings of [`crate::nn::gelu`] on burn-ndarray: an f32
+/// division, erf in f64 rounded to f32, then f32 arithmetic. The same bits.
+pub(crate) fn gelu_of(x: f32) -> f32 {
+    let erf = libm::erf(f64::from(x / std::f32::consts::SQRT_2)) as f32;
+    (x * (erf + 1.0)) / 2.0
+}
+
 /// The product of two f32 tensors with the same batch dimensions.
 fn product(lhs: NdArrayTensor, rhs: NdArrayTensor) -> NdArrayTensor {
     let (Ok(lhs), Ok(rhs)) = (array(lhs), array(rhs)) else {

@@ -68,6 +68,18 @@ pub fn on_cpu<B: Backend>() -> bool {
     false
 }
 
+/// GELU, `x · (1 + erf(x / √2)) / 2`, as [`crate::nn::gelu`] writes it out in burn's operations. On `NdArray<f32>`
+/// (without autodiff: inference) it is one parallel pass over the elements, with the same values to the bit; burn
+/// runs the five operations one after another on one thread. Elsewhere it is those operations.
+pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    #[cfg(feature = "ndarray")]
+    let x = match cpu::gelu::<B>(primitive(x)) {
+        Ok(out) => return tensor(out),
+        Err(x) => tensor(x),
+    };
+    (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
+}
+
 /// `x · weight + bias`, for `x` `[rows, in]`, `weight` `[in, out]` and `bias` `[out]`: a linear layer.
 ///
 /// Inside a [`frozen_weights`] scope on `NdArray<f32>`, the product runs against the weight packed once, with the
@@ -262,6 +274,31 @@ mod tests {
         let expected = values(matmul(x, w));
         assert_ne!(before, after);
         assert_close(&after, &expected, 1e-4);
+    }
+
+    /// The one-pass GELU gives burn's chain of operations to the bit, for a buffer it owns, one still shared with
+    /// its input (which must keep its values) and a transposed view.
+    #[test]
+    #[cfg(feature = "ndarray")]
+    fn the_one_pass_gelu_is_burns_chain_to_the_bit() {
+        let chain = |x: Tensor<Cpu, 2>| {
+            (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
+        };
+        let one_pass = |x: Tensor<Cpu, 2>| -> Tensor<Cpu, 2> {
+            let Ok(out) = cpu::gelu::<Cpu>(primitive(x)) else { panic!("the kernel takes NdArray<f32>") };
+            tensor(out)
+        };
+        let mut v: Vec<f32> = (0..4096).map(|i| (i as f32 - 2048.0) * 0.004_3).collect();
+        v.extend([0.0, -0.0, 1e-30, -1e-30, 30.0, -30.0, 1e6, -1e6, f32::MAX, f32::MIN]);
+        let shape = [v.len() / 2, 2];
+        let x = Tensor::<Cpu, 2>::from_data(burn::tensor::TensorData::new(v.clone(), shape), &Default::default());
+        let expected = values(chain(x.clone()));
+        assert_eq!(values(one_pass(x.clone().add_scalar(0.0))), expected, "owned buffer");
+        assert_eq!(values(one_pass(x.clone())), expected, "shared buffer");
+        assert_eq!(values(x.clone()), v, "the shared input was written to");
+        assert_eq!(values(one_pass(x.clone().transpose())), values(chain(x.clone().transpose())), "transposed view");
+        assert_eq!(values(gelu(x.clone())), expected, "ops::gelu");
+        assert!(values(one_pass(random::<Cpu, 2>([3, 3]).mul_scalar(f32::NAN)))[0].is_nan());
     }
 
     #[test]
