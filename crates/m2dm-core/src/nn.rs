@@ -85,10 +85,9 @@ pub fn attend<B: Backend>(
 }
 
 /// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))` with the maximum detached (burn's
-/// `softmax` divides by the sum, which costs more in the backward pass).
+/// `softmax` divides by the sum, which costs more in the backward pass): [`ops::softmax`].
 fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
-    let exp = (x.clone() - x.detach().max_dim(3)).exp();
-    exp.clone() * exp.sum_dim(3).recip()
+    ops::softmax(x)
 }
 
 /// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same

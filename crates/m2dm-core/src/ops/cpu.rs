@@ -158,6 +158,108 @@ pub(crate) fn gelu_of(x: f32) -> f32 {
     (x * (erf + 1.0)) / 2.0
 }
 
+/// `tensor` on [`Cpu`] as an owned standard-layout f32 array (in place when its buffer is not shared and already
+/// in standard layout), with `f` applied to each row of its last dimension in parallel, given the row's index
+/// (row-major over the leading dimensions). `tensor` back on any other backend or element type.
+fn each_row<B: Backend>(
+    tensor: B::FloatTensorPrimitive,
+    f: impl Fn(usize, &mut [f32]) + Sync,
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    if !is::<B, Cpu>() {
+        return Err(tensor);
+    }
+    let tensor = cast::<_, NdArrayTensor>(tensor).expect("B is NdArray<f32>");
+    let a = match array(tensor) {
+        Ok(a) => a,
+        Err(other) => return Err(cast(other).expect("B is NdArray<f32>")),
+    };
+    let mut a = if a.is_standard_layout() { a.into_owned() } else { a.as_standard_layout().into_owned() };
+    let width = a.shape().last().copied().unwrap_or(1).max(1);
+    let values = a.as_slice_mut().expect("a standard-layout array is one slice");
+    rayon::slice::ParallelSliceMut::par_chunks_mut(values, width).enumerate().for_each(|(row, values)| f(row, values));
+    Ok(cast(NdArrayTensor::from(a.into_shared())).expect("B is NdArray<f32>"))
+}
+
+/// The f32 values of `tensor` on [`Cpu`], row-major; `None` on another backend or element type (the tensor is
+/// dropped: callers pass a clone).
+fn values<B: Backend>(tensor: B::FloatTensorPrimitive) -> Option<Vec<f32>> {
+    let tensor = cast::<_, NdArrayTensor>(tensor).ok()?;
+    let a = array(tensor).ok()?;
+    Some(a.iter().copied().collect())
+}
+
+/// [`super::normalize`] on [`Cpu`]: each row of `x` `[batch, rows, dim]` normalised and scaled by row `b` (or the
+/// one row) of `scale` and `shift` `[batch or 1, dim]`. The operands back on any other backend.
+pub(super) fn normalize<B: Backend>(
+    rows: usize,
+    x: B::FloatTensorPrimitive,
+    scale: B::FloatTensorPrimitive,
+    shift: Option<B::FloatTensorPrimitive>,
+    epsilon: f32,
+) -> Result<B::FloatTensorPrimitive, AffineOperands<B::FloatTensorPrimitive>> {
+    if !is::<B, Cpu>() {
+        return Err((x, scale, shift));
+    }
+    let (Some(a), b) = (values::<B>(scale.clone()), shift.clone().map(values::<B>)) else {
+        return Err((x, scale, shift));
+    };
+    let b = match b {
+        Some(Some(b)) => Some(b),
+        Some(None) => return Err((x, scale, shift)),
+        None => None,
+    };
+    each_row::<B>(x, |row, values| {
+        let dim = values.len();
+        // Row b of a [batch, dim] scale, or its one row.
+        let at = if a.len() == dim { 0 } else { (row / rows) * dim };
+        let (a, b) = (&a[at..at + dim], b.as_ref().map(|b| &b[at..at + dim]));
+        let n = dim as f32;
+        let mean = values.iter().sum::<f32>() / n;
+        let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let denominator = (var + epsilon).sqrt();
+        match b {
+            Some(b) => {
+                for ((v, a), b) in values.iter_mut().zip(a).zip(b) {
+                    *v = (*v - mean) / denominator * a + b;
+                }
+            }
+            None => {
+                for (v, a) in values.iter_mut().zip(a) {
+                    *v = (*v - mean) / denominator * a;
+                }
+            }
+        }
+    })
+    .map_err(|x| (x, scale, shift))
+}
+
+/// [`super::softmax`] over the last dimension on [`Cpu`]; `x` back otherwise.
+pub(super) fn softmax<B: Backend>(
+    x: B::FloatTensorPrimitive,
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    each_row::<B>(x, |_, values| {
+        let max = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0f32;
+        for v in values.iter_mut() {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        let inverse = sum.recip();
+        values.iter_mut().for_each(|v| *v *= inverse);
+    })
+}
+
+/// [`super::log_softmax`] over the last dimension on [`Cpu`]; `x` back otherwise.
+pub(super) fn log_softmax<B: Backend>(
+    x: B::FloatTensorPrimitive,
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    each_row::<B>(x, |_, values| {
+        let max = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let log_sum = values.iter().map(|v| (v - max).exp()).sum::<f32>().ln();
+        values.iter_mut().for_each(|v| *v = (*v - max) - log_sum);
+    })
+}
+
 /// The product of two f32 tensors with the same batch dimensions.
 fn product(lhs: NdArrayTensor, rhs: NdArrayTensor) -> NdArrayTensor {
     let (Ok(lhs), Ok(rhs)) = (array(lhs), array(rhs)) else {

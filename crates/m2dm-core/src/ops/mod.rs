@@ -80,6 +80,68 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
 }
 
+/// `(x − mean) / √(var + ε) · scale + shift` over the last dimension of `x` `[batch, rows, dim]` (mean and biased
+/// variance of each row), with `scale` and `shift` `[batch, dim]` (row `b` for batch item `b`) or `[1, dim]`: a layer
+/// norm, or an adaptive one whose scale and shift come from a conditioning vector.
+///
+/// On `NdArray<f32>` (without autodiff) one parallel pass per row; elsewhere burn's operations (`var_mean_bias`, then
+/// elementwise), whose values the pass gives to float rounding.
+///
+/// # Panics
+///
+/// When `scale` or `shift` is not `[batch or 1, dim]`.
+pub fn normalize<B: Backend>(
+    x: Tensor<B, 3>,
+    scale: Tensor<B, 2>,
+    shift: Option<Tensor<B, 2>>,
+    epsilon: f64,
+) -> Tensor<B, 3> {
+    let [batch, _, dim] = x.dims();
+    for (name, t) in [("scale", Some(&scale)), ("shift", shift.as_ref())] {
+        if let Some(t) = t {
+            let [r, d] = t.dims();
+            assert!(d == dim && (r == batch || r == 1), "normalize: {name} is {:?} for x {:?}", t.dims(), x.dims());
+        }
+    }
+    #[cfg(feature = "ndarray")]
+    let (x, scale, shift) =
+        match cpu::normalize::<B>(x.dims()[1], primitive(x), primitive(scale), shift.map(primitive), epsilon as f32) {
+            Ok(out) => return tensor(out),
+            Err((x, scale, shift)) => (tensor(x), tensor::<B, 2>(scale), shift.map(tensor::<B, 2>)),
+        };
+    let (var, mean) = x.clone().var_mean_bias(2); // [batch, rows, 1] each
+    let normed = (x - mean) / var.add_scalar(epsilon).sqrt();
+    let scaled = normed * scale.unsqueeze_dim::<3>(1);
+    match shift {
+        Some(shift) => scaled + shift.unsqueeze_dim::<3>(1),
+        None => scaled,
+    }
+}
+
+/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))`, with the maximum detached. On
+/// `NdArray<f32>` (without autodiff) one parallel pass per row; elsewhere burn's operations.
+pub fn softmax<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    #[cfg(feature = "ndarray")]
+    let x = match cpu::softmax::<B>(primitive(x)) {
+        Ok(out) => return tensor(out),
+        Err(x) => tensor(x),
+    };
+    let exp = (x.clone() - x.detach().max_dim(D - 1)).exp();
+    exp.clone() * exp.sum_dim(D - 1).recip()
+}
+
+/// burn's [`log_softmax`](burn::tensor::activation::log_softmax) over the last dimension. On `NdArray<f32>`
+/// (without autodiff) one parallel pass per row, `(x − max) − ln Σ exp(x − max)`, burn's values to float rounding;
+/// elsewhere burn's.
+pub fn log_softmax<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    #[cfg(feature = "ndarray")]
+    let x = match cpu::log_softmax::<B>(primitive(x)) {
+        Ok(out) => return tensor(out),
+        Err(x) => tensor(x),
+    };
+    burn::tensor::activation::log_softmax(x, D - 1)
+}
+
 /// `x · weight + bias`, for `x` `[rows, in]`, `weight` `[in, out]` and `bias` `[out]`: a linear layer.
 ///
 /// Inside a [`frozen_weights`] scope on `NdArray<f32>`, the product runs against the weight packed once, with the
@@ -299,6 +361,59 @@ mod tests {
         assert_eq!(values(one_pass(x.clone().transpose())), values(chain(x.clone().transpose())), "transposed view");
         assert_eq!(values(gelu(x.clone())), expected, "ops::gelu");
         assert!(values(one_pass(random::<Cpu, 2>([3, 3]).mul_scalar(f32::NAN)))[0].is_nan());
+    }
+
+    /// The row kernels against burn's operations on the same inputs, through the public functions and called
+    /// directly (so that a fallback to burn's would not pass unnoticed): per-batch and shared scales, with and
+    /// without a shift, a transposed input, rows far from zero.
+    #[test]
+    #[cfg(feature = "ndarray")]
+    fn the_row_kernels_give_burns_values() {
+        let x = random::<Cpu, 3>([2, 5, 24]).mul_scalar(3.0).add_scalar(40.0);
+        let chain_norm = |x: Tensor<Cpu, 3>, scale: Tensor<Cpu, 2>, shift: Option<Tensor<Cpu, 2>>| {
+            let (var, mean) = x.clone().var_mean_bias(2);
+            let y = (x - mean) / var.add_scalar(1e-5).sqrt() * scale.unsqueeze_dim::<3>(1);
+            match shift {
+                Some(shift) => y + shift.unsqueeze_dim::<3>(1),
+                None => y,
+            }
+        };
+        for (scale, shift) in [
+            (random::<Cpu, 2>([2, 24]), Some(random::<Cpu, 2>([2, 24]))),
+            (random::<Cpu, 2>([1, 24]), Some(random::<Cpu, 2>([1, 24]))),
+            (random::<Cpu, 2>([2, 24]), None),
+        ] {
+            let expected = values(chain_norm(x.clone(), scale.clone(), shift.clone()));
+            assert_close(&values(normalize(x.clone(), scale.clone(), shift.clone(), 1e-5)), &expected, 2e-5);
+            let Ok(direct) =
+                cpu::normalize::<Cpu>(5, primitive(x.clone()), primitive(scale), shift.map(primitive), 1e-5)
+            else {
+                panic!("the kernel takes NdArray<f32>")
+            };
+            assert_close(&values(tensor::<Cpu, 3>(direct)), &expected, 2e-5);
+        }
+
+        let scores = random::<Cpu, 4>([2, 3, 7, 9]).mul_scalar(4.0);
+        let chain_softmax = |x: Tensor<Cpu, 4>| {
+            let exp = (x.clone() - x.max_dim(3)).exp();
+            exp.clone() * exp.sum_dim(3).recip()
+        };
+        for x in [scores.clone(), scores.clone().swap_dims(2, 3)] {
+            let expected = values(chain_softmax(x.clone()));
+            assert_close(&values(softmax(x.clone())), &expected, 1e-6);
+            let Ok(direct) = cpu::softmax::<Cpu>(primitive(x.clone())) else { panic!("the kernel takes NdArray<f32>") };
+            assert_close(&values(tensor::<Cpu, 4>(direct)), &expected, 1e-6);
+            let expected = values(burn::tensor::activation::log_softmax(x.clone(), 3));
+            assert_close(&values(log_softmax(x.clone())), &expected, 1e-5);
+            let Ok(direct) = cpu::log_softmax::<Cpu>(primitive(x)) else { panic!("the kernel takes NdArray<f32>") };
+            assert_close(&values(tensor::<Cpu, 4>(direct)), &expected, 1e-5);
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "normalize: scale")]
+    fn a_scale_of_the_wrong_shape_panics() {
+        let _ = normalize(random::<Cpu, 3>([2, 3, 4]), random::<Cpu, 2>([3, 4]), None, 1e-5);
     }
 
     #[test]

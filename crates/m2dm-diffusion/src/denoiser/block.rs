@@ -12,6 +12,7 @@ use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Tensor, backend::Backend};
 use m2dm_core::nn::{attend, attention_heads as heads, gelu, linear};
+use m2dm_core::ops;
 
 use super::{DenoiserConfig, DenoiserContext};
 
@@ -38,13 +39,21 @@ impl<B: Backend> AdaLayerNorm<B> {
     /// - `time`: `[batch, dim]`, the activated timestep embedding (SiLU already applied)
     /// - output: `[batch, tokens, dim]`
     pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>) -> Tensor<B, 3> {
-        let mut parts = linear(&self.modulation, time.clone()).unsqueeze_dim::<3>(1).chunk(2, 2); // 2 × [batch, 1, dim]
+        let mut parts = linear(&self.modulation, time.clone()).chunk(2, 1); // 2 × [batch, dim]
         let shift = parts.pop().expect("two chunks");
         let scale = parts.pop().expect("two chunks");
-        let (var, mean) = x.clone().var_mean_bias(2); // [batch, tokens, 1] each
-        let normed = (x - mean) / var.add_scalar(EPSILON).sqrt();
-        normed * scale.add_scalar(1.0) + shift
+        ops::normalize(x, scale.add_scalar(1.0), Some(shift), EPSILON)
     }
+}
+
+/// `layer` (built with [`EPSILON`]) applied to `x` `[batch, tokens, dim]`: on the CPU backend through
+/// [`ops::normalize`]'s one pass per row, elsewhere the layer's own `forward` (burn's fused `layer_norm`).
+pub(crate) fn layer_norm<B: Backend>(layer: &LayerNorm<B>, x: Tensor<B, 3>) -> Tensor<B, 3> {
+    if !ops::on_cpu::<B>() {
+        return layer.forward(x);
+    }
+    let gamma = layer.gamma.val().unsqueeze::<2>();
+    ops::normalize(x, gamma, layer.beta.as_ref().map(|b| b.val().unsqueeze::<2>()), EPSILON)
 }
 
 /// One pre-norm block of the denoiser, with residuals around each part:
@@ -115,7 +124,7 @@ impl<B: Backend> DenoiserBlock<B> {
         let mask = Some(context.padding.clone());
         let x =
             x + self.dropout.forward(attend(&self.cross_attention, h, cross.key.clone(), cross.value.clone(), mask));
-        let h = linear(&self.mlp_out, gelu(linear(&self.mlp_in, self.norm_mlp.forward(x.clone()))));
+        let h = linear(&self.mlp_out, gelu(linear(&self.mlp_in, layer_norm(&self.norm_mlp, x.clone()))));
         x + self.dropout.forward(h)
     }
 }

@@ -38,10 +38,11 @@ mod tests;
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
 use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{log_softmax, silu};
+use burn::tensor::activation::silu;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Bool, Int, Tensor, TensorData};
 use m2dm_core::nn::linear;
+use m2dm_core::ops;
 use m2dm_text::TextFeatures;
 
 pub use block::{AdaLayerNorm, CrossKeys, DenoiserBlock};
@@ -336,7 +337,7 @@ impl<B: Backend> Denoiser<B> {
         for (block, cross) in self.blocks.iter().zip(&context.cross) {
             x = block.forward(x, &time, context, cross);
         }
-        log_softmax(linear(&self.logits, self.norm.forward(x)), 2) // [batch, N, K + 1]
+        ops::log_softmax(linear(&self.logits, block::layer_norm(&self.norm, x))) // [batch, N, K + 1]
     }
 }
 
