@@ -93,7 +93,7 @@ fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 /// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same
 /// operations, so its forward is the same and its gradient is autodiff's through `erf`, which is exact (burn's own
 /// backward differentiates the tanh approximation instead) and cheaper on ndarray. Without autodiff on the CPU
-/// backend it is [`ops::gelu`]'s one parallel pass, with the same values.
+/// backend it is [`ops::gelu`]'s one parallel pass, with burn's values to within `1e-6 · max(1, |x|)`.
 pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     ops::gelu(x)
 }

@@ -143,19 +143,40 @@ pub(super) fn gelu<B: Backend>(
         return Err(tensor);
     }
     let tensor = cast::<_, NdArrayTensor>(tensor).expect("B is NdArray<f32>");
-    let mut a = match array(tensor) {
-        Ok(a) => a.into_owned(),
+    let a = match array(tensor) {
+        Ok(a) => a,
         Err(other) => return Err(cast(other).expect("B is NdArray<f32>")),
     };
-    a.par_mapv_inplace(gelu_of);
+    let mut a = if a.is_standard_layout() { a.into_owned() } else { a.as_standard_layout().into_owned() };
+    let values = a.as_slice_mut().expect("a standard-layout array is one slice");
+    // Chunks long enough to share out, each a loop the compiler vectorises.
+    rayon::slice::ParallelSliceMut::par_chunks_mut(values, 4096).for_each(|chunk| {
+        chunk.iter_mut().for_each(|v| *v = gelu_of(*v));
+    });
     Ok(cast(NdArrayTensor::from(a.into_shared())).expect("B is NdArray<f32>"))
 }
 
-/// `x · (1 + erf(x / √2)) / 2` in the operations and roundings of [`crate::nn::gelu`] on burn-ndarray: an f32
-/// division, erf in f64 rounded to f32, then f32 arithmetic. The same bits.
+/// `x · (1 + erf(x / √2)) / 2` with [`erf_f32`]: within `1e-6 · max(1, |x|)` of the f64 erf's value.
+#[inline(always)]
 pub(crate) fn gelu_of(x: f32) -> f32 {
-    let erf = libm::erf(f64::from(x / std::f32::consts::SQRT_2)) as f32;
-    (x * (erf + 1.0)) / 2.0
+    (x * (erf_f32(x / std::f32::consts::SQRT_2) + 1.0)) / 2.0
+}
+
+/// erf in f32 arithmetic, branch-free so that loops over it vectorise: `z · P(z²) / Q(z²)` on `|z| < 4`, ±1 beyond
+/// (where f32's erf is ±1 to half an ulp). `P` (degree 6) and `Q` (degree 4) are a near-minimax fit of our own,
+/// `scripts/fit_erf.py`: 5.6e-8 in exact arithmetic, at most 3.7e-7 from the true erf in this f32 evaluation
+/// (tested against libm's f64 erf). burn-ndarray's erf is libm's in f64, about ten times slower per element.
+#[inline(always)]
+pub(crate) fn erf_f32(z: f32) -> f32 {
+    const P: [f32; 7] =
+        [1.128_378_6, 0.213_844_5, 0.052_420_065, 0.004_288_866_7, 0.000_155_443_6, -1.990_163_4e-6, 1.922_303_4e-8];
+    const Q: [f32; 5] = [1.0, 0.522_842_4, 0.120_758_09, 0.015_542_514, 0.001_097_047_5];
+    let c = z.clamp(-4.0, 4.0);
+    let u = c * c;
+    let p = P.iter().rev().fold(0.0f32, |acc, &coefficient| acc * u + coefficient);
+    let q = Q.iter().rev().fold(0.0f32, |acc, &coefficient| acc * u + coefficient);
+    let inside = (c * p / q).clamp(-1.0, 1.0);
+    if z.abs() >= 4.0 { 1.0f32.copysign(z) } else { inside }
 }
 
 /// `tensor` on [`Cpu`] as an owned standard-layout f32 array (in place when its buffer is not shared and already
@@ -384,6 +405,22 @@ fn tracked_reshape(tensor: TrainedTensor, shape: &[usize]) -> TrainedTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The f32 erf of the one-pass GELU within 4e-7 of libm's f64 erf over [-6, 6] (every 1e-4), odd, ±1 from 4 on.
+    #[test]
+    fn the_f32_erf_is_within_four_tenths_of_a_millionth() {
+        let mut worst = 0.0f64;
+        for i in -60_000..=60_000 {
+            let z = i as f32 * 1e-4;
+            let (ours, exact) = (f64::from(erf_f32(z)), libm::erf(f64::from(z)));
+            worst = worst.max((ours - exact).abs());
+            assert_eq!(erf_f32(-z), -erf_f32(z), "erf is odd, at {z}");
+            assert!(ours.abs() <= 1.0, "|erf({z})| = {ours} > 1");
+        }
+        assert!(worst <= 4e-7, "largest error {worst}");
+        assert_eq!((erf_f32(4.0), erf_f32(-7.5), erf_f32(f32::INFINITY)), (1.0, -1.0, 1.0));
+        assert!(erf_f32(f32::NAN).is_nan());
+    }
 
     #[test]
     fn a_standard_layout_reshape_keeps_the_buffer_and_another_layout_is_copied_once() {

@@ -69,8 +69,9 @@ pub fn on_cpu<B: Backend>() -> bool {
 }
 
 /// GELU, `x · (1 + erf(x / √2)) / 2`, as [`crate::nn::gelu`] writes it out in burn's operations. On `NdArray<f32>`
-/// (without autodiff: inference) it is one parallel pass over the elements, with the same values to the bit; burn
-/// runs the five operations one after another on one thread. Elsewhere it is those operations.
+/// (without autodiff: inference) it is one parallel, vectorised pass over the elements with an f32 erf of our own
+/// (at most 3.7e-7 from the exact erf, so within `1e-6 · max(1, |x|)` of burn's values); burn runs the five
+/// operations one after another on one thread, erf in f64. Elsewhere it is those operations.
 pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     #[cfg(feature = "ndarray")]
     let x = match cpu::gelu::<B>(primitive(x)) {
@@ -338,11 +339,12 @@ mod tests {
         assert_close(&after, &expected, 1e-4);
     }
 
-    /// The one-pass GELU gives burn's chain of operations to the bit, for a buffer it owns, one still shared with
-    /// its input (which must keep its values) and a transposed view.
+    /// The one-pass GELU gives burn's chain of operations within `1e-6 · max(1, |x|)`, for a buffer it owns, one
+    /// still shared with its input (which must keep its values) and a transposed view; ±0, huge values and f32's
+    /// extremes exactly; NaN stays NaN.
     #[test]
     #[cfg(feature = "ndarray")]
-    fn the_one_pass_gelu_is_burns_chain_to_the_bit() {
+    fn the_one_pass_gelu_is_burns_chain_to_float_rounding() {
         let chain = |x: Tensor<Cpu, 2>| {
             (x.clone() * x.div_scalar(std::f32::consts::SQRT_2).erf().add_scalar(1.0)).div_scalar(2.0)
         };
@@ -350,16 +352,26 @@ mod tests {
             let Ok(out) = cpu::gelu::<Cpu>(primitive(x)) else { panic!("the kernel takes NdArray<f32>") };
             tensor(out)
         };
-        let mut v: Vec<f32> = (0..4096).map(|i| (i as f32 - 2048.0) * 0.004_3).collect();
-        v.extend([0.0, -0.0, 1e-30, -1e-30, 30.0, -30.0, 1e6, -1e6, f32::MAX, f32::MIN]);
+        let close = |ours: &[f32], expected: &[f32], what: &str| {
+            for (i, (a, b)) in ours.iter().zip(expected).enumerate() {
+                assert!(a == b || (a - b).abs() <= 1e-6 * b.abs().max(1.0), "{what}, element {i}: {a} vs {b}");
+            }
+        };
+        let mut v: Vec<f32> = (0..8192).map(|i| (i as f32 - 4096.0) * 0.003_1).collect();
+        v.extend([0.0, -0.0, 1e-30, -1e-30, 5.65, -5.65, 5.66, -5.66, 30.0, -30.0, 1e6, -1e6, f32::MAX, f32::MIN]);
         let shape = [v.len() / 2, 2];
         let x = Tensor::<Cpu, 2>::from_data(burn::tensor::TensorData::new(v.clone(), shape), &Default::default());
         let expected = values(chain(x.clone()));
-        assert_eq!(values(one_pass(x.clone().add_scalar(0.0))), expected, "owned buffer");
-        assert_eq!(values(one_pass(x.clone())), expected, "shared buffer");
+        close(&values(one_pass(x.clone().add_scalar(0.0))), &expected, "owned buffer");
+        close(&values(one_pass(x.clone())), &expected, "shared buffer");
         assert_eq!(values(x.clone()), v, "the shared input was written to");
-        assert_eq!(values(one_pass(x.clone().transpose())), values(chain(x.clone().transpose())), "transposed view");
-        assert_eq!(values(gelu(x.clone())), expected, "ops::gelu");
+        close(&values(one_pass(x.clone().transpose())), &values(chain(x.clone().transpose())), "transposed view");
+        close(&values(gelu(x.clone())), &expected, "ops::gelu");
+        let ours = values(one_pass(x));
+        let n = v.len();
+        assert_eq!(ours[n - 14..n - 12], [0.0, -0.0]);
+        // x · (1 + 1) overflows at f32::MAX, as in burn's chain.
+        assert_eq!(ours[n - 6..], [30.0, -0.0, 1e6, -0.0, f32::INFINITY, -0.0]);
         assert!(values(one_pass(random::<Cpu, 2>([3, 3]).mul_scalar(f32::NAN)))[0].is_nan());
     }
 
