@@ -235,8 +235,8 @@ pub(super) fn normalize<B: Backend>(
         let at = if a.len() == dim { 0 } else { (row / rows) * dim };
         let (a, b) = (&a[at..at + dim], b.as_ref().map(|b| &b[at..at + dim]));
         let n = dim as f32;
-        let mean = values.iter().sum::<f32>() / n;
-        let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let mean = lane_sum(values, |v| v) / n;
+        let var = lane_sum(values, |v| (v - mean) * (v - mean)) / n;
         let denominator = (var + epsilon).sqrt();
         match b {
             Some(b) => {
@@ -252,6 +252,21 @@ pub(super) fn normalize<B: Backend>(
         }
     })
     .map_err(|x| (x, scale, shift))
+}
+
+/// `Σ f(v)` over `values` in eight interleaved partial sums, added at the end: a loop the compiler vectorises (one
+/// running f32 sum waits on each addition in turn).
+#[inline(always)]
+fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let chunks = values.chunks_exact(8);
+    let rest: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for chunk in chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane += f(v);
+        }
+    }
+    lanes.iter().sum::<f32>() + rest
 }
 
 /// [`super::softmax`] over the last dimension on [`Cpu`]; `x` back otherwise.
