@@ -139,6 +139,20 @@ pub(super) fn reshape<B: Backend>(
 pub(super) fn gelu<B: Backend>(
     tensor: B::FloatTensorPrimitive,
 ) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
+    in_place::<B>(tensor, |values, _| {
+        // Chunks long enough to share out, each a loop the compiler vectorises.
+        rayon::slice::ParallelSliceMut::par_chunks_mut(values, 4096).for_each(|chunk| {
+            chunk.iter_mut().for_each(|v| *v = gelu_of(*v));
+        });
+    })
+}
+
+/// `tensor` on [`Cpu`] as an owned standard-layout f32 array (no copy when its buffer is not shared and already in
+/// standard layout), its values given to `f` with its shape; `tensor` back on any other backend or element type.
+fn in_place<B: Backend>(
+    tensor: B::FloatTensorPrimitive,
+    f: impl FnOnce(&mut [f32], &[usize]),
+) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
     if !is::<B, Cpu>() {
         return Err(tensor);
     }
@@ -148,11 +162,8 @@ pub(super) fn gelu<B: Backend>(
         Err(other) => return Err(cast(other).expect("B is NdArray<f32>")),
     };
     let mut a = if a.is_standard_layout() { a.into_owned() } else { a.as_standard_layout().into_owned() };
-    let values = a.as_slice_mut().expect("a standard-layout array is one slice");
-    // Chunks long enough to share out, each a loop the compiler vectorises.
-    rayon::slice::ParallelSliceMut::par_chunks_mut(values, 4096).for_each(|chunk| {
-        chunk.iter_mut().for_each(|v| *v = gelu_of(*v));
-    });
+    let shape = a.shape().to_vec();
+    f(a.as_slice_mut().expect("a standard-layout array is one slice"), &shape);
     Ok(cast(NdArrayTensor::from(a.into_shared())).expect("B is NdArray<f32>"))
 }
 
@@ -179,26 +190,18 @@ pub(crate) fn erf_f32(z: f32) -> f32 {
     if z.abs() >= 4.0 { 1.0f32.copysign(z) } else { inside }
 }
 
-/// `tensor` on [`Cpu`] as an owned standard-layout f32 array (in place when its buffer is not shared and already
-/// in standard layout), with `f` applied to each row of its last dimension in parallel, given the row's index
-/// (row-major over the leading dimensions). `tensor` back on any other backend or element type.
+/// [`in_place`], with `f` applied to each row of the last dimension in parallel, given the row's index (row-major
+/// over the leading dimensions).
 fn each_row<B: Backend>(
     tensor: B::FloatTensorPrimitive,
     f: impl Fn(usize, &mut [f32]) + Sync,
 ) -> Result<B::FloatTensorPrimitive, B::FloatTensorPrimitive> {
-    if !is::<B, Cpu>() {
-        return Err(tensor);
-    }
-    let tensor = cast::<_, NdArrayTensor>(tensor).expect("B is NdArray<f32>");
-    let a = match array(tensor) {
-        Ok(a) => a,
-        Err(other) => return Err(cast(other).expect("B is NdArray<f32>")),
-    };
-    let mut a = if a.is_standard_layout() { a.into_owned() } else { a.as_standard_layout().into_owned() };
-    let width = a.shape().last().copied().unwrap_or(1).max(1);
-    let values = a.as_slice_mut().expect("a standard-layout array is one slice");
-    rayon::slice::ParallelSliceMut::par_chunks_mut(values, width).enumerate().for_each(|(row, values)| f(row, values));
-    Ok(cast(NdArrayTensor::from(a.into_shared())).expect("B is NdArray<f32>"))
+    in_place::<B>(tensor, |values, shape| {
+        let width = shape.last().copied().unwrap_or(1).max(1);
+        rayon::slice::ParallelSliceMut::par_chunks_mut(values, width)
+            .enumerate()
+            .for_each(|(row, values)| f(row, values));
+    })
 }
 
 /// The f32 values of `tensor` on [`Cpu`], row-major; `None` on another backend or element type (the tensor is
