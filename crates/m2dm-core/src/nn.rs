@@ -79,15 +79,9 @@ pub fn attend<B: Backend>(
         let [mask_batch, keys] = mask.dims();
         scores = scores.mask_fill(mask.reshape([mask_batch, 1, 1, keys]), attention.min_float);
     }
-    let weights = if attention.quiet_softmax { quiet_softmax(scores, 3) } else { softmax(scores) };
+    let weights = if attention.quiet_softmax { quiet_softmax(scores, 3) } else { ops::softmax(scores) };
     let context = ops::reshape(ops::matmul(weights, value).swap_dims(1, 2), [batch, len, dim]);
     linear(&attention.output, context)
-}
-
-/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))` with the maximum detached (burn's
-/// `softmax` divides by the sum, which costs more in the backward pass): [`ops::softmax`].
-fn softmax<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
-    ops::softmax(x)
 }
 
 /// GELU, `x · (1 + erf(x / √2)) / 2`: burn's [`gelu`](burn::tensor::activation::gelu) written out in the same

@@ -459,6 +459,22 @@ mod tests {
         }
     }
 
+    /// Text features the test models ignore (they read only the drop flags), refusing an empty caption.
+    fn placeholder_text(
+        texts: &[&str],
+        device: &burn::tensor::Device<TestBackend>,
+    ) -> Result<TextFeatures<TestBackend>, Error> {
+        if texts.iter().any(|t| t.trim().is_empty()) {
+            return Err(Error::Sampling("empty caption".into()));
+        }
+        let b = texts.len();
+        Ok(TextFeatures {
+            tokens: Tensor::zeros([b, 1, 2], device),
+            padding: Tensor::from_data(TensorData::new(vec![false; b], [b, 1]), device),
+            pooled: Tensor::zeros([b, 2], device),
+        })
+    }
+
     impl Denoise<TestBackend> for Oracle {
         /// The rows' drop flags.
         type Context = Tensor<TestBackend, 1, Bool>;
@@ -474,15 +490,7 @@ mod tests {
             texts: &[&str],
             device: &burn::tensor::Device<TestBackend>,
         ) -> Result<TextFeatures<TestBackend>, Error> {
-            if texts.iter().any(|t| t.trim().is_empty()) {
-                return Err(Error::Sampling("empty caption".into()));
-            }
-            let b = texts.len();
-            Ok(TextFeatures {
-                tokens: Tensor::zeros([b, 1, 2], device),
-                padding: Tensor::from_data(TensorData::new(vec![false; b], [b, 1]), device),
-                pooled: Tensor::zeros([b, 2], device),
-            })
+            placeholder_text(texts, device)
         }
         fn context(
             &self,
@@ -621,7 +629,7 @@ mod tests {
             texts: &[&str],
             device: &burn::tensor::Device<TestBackend>,
         ) -> Result<TextFeatures<TestBackend>, Error> {
-            Oracle { cond: vec![], uncond: vec![], codes: self.codes }.encode_text(texts, device)
+            placeholder_text(texts, device)
         }
         fn context(
             &self,

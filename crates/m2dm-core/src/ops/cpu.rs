@@ -224,13 +224,10 @@ pub(super) fn normalize<B: Backend>(
     if !is::<B, Cpu>() {
         return Err((x, scale, shift));
     }
-    let (Some(a), b) = (values::<B>(scale.clone()), shift.clone().map(values::<B>)) else {
+    // No shift is `Some(None)`; a shift that is not f32 is `None`, as a scale that is not.
+    let shift_values = shift.clone().map_or(Some(None), |s| values::<B>(s).map(Some));
+    let (Some(a), Some(b)) = (values::<B>(scale.clone()), shift_values) else {
         return Err((x, scale, shift));
-    };
-    let b = match b {
-        Some(Some(b)) => Some(b),
-        Some(None) => return Err((x, scale, shift)),
-        None => None,
     };
     each_row::<B>(x, |row, values| {
         let dim = values.len();

@@ -119,7 +119,8 @@ pub fn normalize<B: Backend>(
     }
 }
 
-/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))`, with the maximum detached. On
+/// Softmax over the last dimension, `exp(x − max) · (1 / Σ exp(x − max))`, with the maximum detached (burn's
+/// `softmax` divides by the sum, which costs more in the backward pass). On
 /// `NdArray<f32>` (without autodiff) one parallel pass per row; elsewhere burn's operations.
 pub fn softmax<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     #[cfg(feature = "ndarray")]
