@@ -27,7 +27,7 @@ pub mod sample;
 pub mod schedule;
 pub mod train;
 
-pub use denoiser::{Denoiser, DenoiserConfig, DenoiserContext};
+pub use denoiser::{Denoiser, DenoiserConfig, DenoiserContext, TimeConditioning};
 pub use error::Error;
 pub use loss::{DiffusionLoss, diffusion_loss, prior_kl};
 pub use process::{LOG_ZERO, LogSchedule, Transition, log_one_hot, posterior, q_sample, sample_categorical};

@@ -13,17 +13,21 @@ use burn::tensor::{Bool, Int, Tensor};
 use m2dm_text::{FrozenTextEncoder, TextEncoder, TextFeatures, Vocabulary, WordEncoder, WordEncoderConfig};
 
 use crate::Error;
-use crate::denoiser::{Denoiser, DenoiserConfig, DenoiserContext};
+use crate::denoiser::{Denoiser, DenoiserConfig, DenoiserContext, TimeConditioning};
 
 /// What the sampler and the training loop need of a model: text features, and `log p(x0 | x_t, text)`.
 ///
 /// The text's part of the model is split out ([`context`](Self::context)) so that the sampler prepares it once per
-/// call and reuses it at every reverse step ([`log_x0_with_context`](Self::log_x0_with_context));
-/// [`log_x0`](Self::log_x0) is the two in one, for training.
+/// call and reuses it at every reverse step ([`log_x0_with_context`](Self::log_x0_with_context)), and so is the
+/// timestep's part ([`time`](Self::time)), which the sampler computes for all the steps it visits at once and reads
+/// a row of at each ([`time_row`](Self::time_row)); [`log_x0`](Self::log_x0) is the three in one, for training.
 pub trait Denoise<B: Backend> {
     /// The text conditioning as the model reads it at every step (for [`TextToTokens`], the projected text tokens
     /// and their padding mask, [`DenoiserContext`]).
     type Context;
+    /// The timestep conditioning of steps as the model reads it (for [`TextToTokens`], every AdaLN's scale and
+    /// shift, [`TimeConditioning`]), one row per step.
+    type Time;
 
     /// Codebook size `K`.
     fn num_codes(&self) -> usize;
@@ -38,13 +42,14 @@ pub trait Denoise<B: Backend> {
     /// The step-independent part of [`log_x0`](Self::log_x0) for a batch of text features: rows with `drop_text`
     /// set get the unconditional model's conditioning (classifier-free guidance).
     fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> Self::Context;
-    /// `log p(x0 | x_t, text)` `[B, N, K + 1]` with the text's part done by [`context`](Self::context).
-    fn log_x0_with_context(
-        &self,
-        x_t: Tensor<B, 2, Int>,
-        t: Tensor<B, 1, Int>,
-        context: &Self::Context,
-    ) -> Tensor<B, 3>;
+    /// The step-dependent part of [`log_x0`](Self::log_x0) for the steps `t` `[rows]`, all at once.
+    fn time(&self, t: Tensor<B, 1, Int>) -> Self::Time;
+    /// Row `index` of `time`: one step's conditioning, for every row of a batch.
+    fn time_row(&self, time: &Self::Time, index: usize) -> Self::Time;
+    /// `log p(x0 | x_t, text)` `[B, N, K + 1]` with the text's part done by [`context`](Self::context) and the
+    /// timestep's by [`time`](Self::time): `B` rows of it (one step per row), or one
+    /// ([`time_row`](Self::time_row), the same step for all).
+    fn log_x0_with_context(&self, x_t: Tensor<B, 2, Int>, time: &Self::Time, context: &Self::Context) -> Tensor<B, 3>;
     /// `log p(x0 | x_t, text)` over the `K + 1` codes and `[PAD]`, `[B, N, K + 1]`, for token ids `x_t` `[B, N]`
     /// at steps `t` `[B]`. Rows with `drop_text` set ignore the text (the unconditional model of classifier-free
     /// guidance).
@@ -55,7 +60,7 @@ pub trait Denoise<B: Backend> {
         text: &TextFeatures<B>,
         drop_text: Tensor<B, 1, Bool>,
     ) -> Tensor<B, 3> {
-        self.log_x0_with_context(x_t, t, &self.context(text, drop_text))
+        self.log_x0_with_context(x_t, &self.time(t), &self.context(text, drop_text))
     }
 }
 
@@ -92,13 +97,23 @@ impl<B: Backend, M: DenoiserWithText<B>> Denoise<B> for M {
         self.denoiser().context(text, drop_text)
     }
 
+    type Time = TimeConditioning<B>;
+
+    fn time(&self, t: Tensor<B, 1, Int>) -> TimeConditioning<B> {
+        self.denoiser().time(t)
+    }
+
+    fn time_row(&self, time: &TimeConditioning<B>, index: usize) -> TimeConditioning<B> {
+        time.row(index)
+    }
+
     fn log_x0_with_context(
         &self,
         x_t: Tensor<B, 2, Int>,
-        t: Tensor<B, 1, Int>,
+        time: &TimeConditioning<B>,
         context: &DenoiserContext<B>,
     ) -> Tensor<B, 3> {
-        self.denoiser().forward_with_context(x_t, t, context)
+        self.denoiser().forward_at(x_t, time, context)
     }
 }
 
@@ -246,7 +261,7 @@ mod tests {
     type TestBackend = NdArray<f32>;
 
     #[test]
-    fn one_context_serves_every_step() {
+    fn one_context_and_one_time_conditioning_serve_every_step() {
         let device = Default::default();
         let captions = ["a person walks forward", "someone jumps"];
         let vocabulary = Vocabulary::build(captions, 1);
@@ -260,11 +275,16 @@ mod tests {
             TensorData::new(vec![0i64, 6, 6, 2, 5, 6, 6, 6, 1, 4, 6, 3], [2, 6]),
             &device,
         );
-        for t in [100i64, 37, 1] {
+        let steps = [100i64, 37, 1];
+        // The steps' conditioning computed once for all three, as the sampler does; each step reads its row.
+        let time = model.time(Tensor::from_data(TensorData::new(steps.to_vec(), [3]), &device));
+        for (index, t) in steps.into_iter().enumerate() {
             let t = Tensor::<TestBackend, 1, Int>::from_data(TensorData::new(vec![t, t], [2]), &device);
             let once = model.log_x0(x_t.clone(), t.clone(), &features, drop.clone()).into_data();
-            let reused = model.log_x0_with_context(x_t.clone(), t, &context).into_data();
+            let reused = model.log_x0_with_context(x_t.clone(), &model.time(t), &context).into_data();
             assert_eq!(once, reused);
+            let row = model.log_x0_with_context(x_t.clone(), &model.time_row(&time, index), &context).into_data();
+            assert_eq!(once, row, "step {index}");
         }
     }
 }

@@ -242,22 +242,23 @@ fn sample_with<B: Backend, M: Denoise<B>>(
     };
 
     let times = config.step_times(schedule.steps());
+    // The timestep's part of the model for every step visited (all but the last time, 0), before the weights are
+    // frozen: each of its weights is used once, in one product for all steps.
+    let visited: Vec<i64> = times[..times.len() - 1].iter().map(|&t| t as i64).collect();
+    let count = visited.len();
+    let time = model.time(Tensor::from_data(TensorData::new(visited, [count]), device));
     // The model's weights are the same at every step: the CPU backend packs each for its products once.
     let _frozen = m2dm_core::ops::frozen_weights();
-    for pair in times.windows(2) {
+    for (step, pair) in times.windows(2).enumerate() {
         let (t, s) = (pair[0], pair[1]);
-        let t_tensor = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![t as i64; batch], [batch]), device);
+        let time = model.time_row(&time, step);
         let log_x0 = if guided {
-            let out = model.log_x0_with_context(
-                Tensor::cat(vec![x.clone(), x.clone()], 0),
-                Tensor::cat(vec![t_tensor.clone(), t_tensor], 0),
-                &context,
-            );
+            let out = model.log_x0_with_context(Tensor::cat(vec![x.clone(), x.clone()], 0), &time, &context);
             let cond = out.clone().narrow(0, 0, batch);
             let uncond = out.narrow(0, batch, batch);
             guided_log_probs(cond, uncond, config.guidance)
         } else {
-            model.log_x0_with_context(x.clone(), t_tensor, &context)
+            model.log_x0_with_context(x.clone(), &time, &context)
         };
         let log_x0 = reshape_x0(log_x0, config.temperature, config.truncation);
         if tail == Tail::Host {
@@ -499,10 +500,15 @@ mod tests {
         ) -> Tensor<TestBackend, 1, Bool> {
             drop_text
         }
+        /// It does not depend on the step.
+        type Time = ();
+
+        fn time(&self, _t: Tensor<TestBackend, 1, Int>) {}
+        fn time_row(&self, _time: &(), _index: usize) {}
         fn log_x0_with_context(
             &self,
             x_t: Tensor<TestBackend, 2, Int>,
-            _t: Tensor<TestBackend, 1, Int>,
+            _time: &(),
             drop_text: &Tensor<TestBackend, 1, Bool>,
         ) -> Tensor<TestBackend, 3> {
             let batch = x_t.dims()[0];
@@ -638,16 +644,25 @@ mod tests {
         ) -> Tensor<TestBackend, 1, Bool> {
             drop_text
         }
+        /// The steps, on the host.
+        type Time = Vec<i64>;
+
+        fn time(&self, t: Tensor<TestBackend, 1, Int>) -> Vec<i64> {
+            t.into_data().convert::<i64>().iter::<i64>().collect()
+        }
+        fn time_row(&self, time: &Vec<i64>, index: usize) -> Vec<i64> {
+            vec![time[index]]
+        }
         fn log_x0_with_context(
             &self,
             x_t: Tensor<TestBackend, 2, Int>,
-            t: Tensor<TestBackend, 1, Int>,
+            time: &Vec<i64>,
             drop_text: &Tensor<TestBackend, 1, Bool>,
         ) -> Tensor<TestBackend, 3> {
             let [batch, n] = x_t.dims();
             let regular = self.codes + 1;
             let ids: Vec<i64> = x_t.into_data().convert::<i64>().iter::<i64>().collect();
-            let steps: Vec<i64> = t.into_data().convert::<i64>().iter::<i64>().collect();
+            let steps: Vec<i64> = if time.len() == 1 { vec![time[0]; batch] } else { time.clone() };
             let drops: Vec<bool> = drop_text.clone().into_data().iter::<bool>().collect();
             let mut values = Vec::with_capacity(batch * n * regular);
             for b in 0..batch {

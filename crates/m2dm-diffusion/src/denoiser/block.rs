@@ -28,21 +28,59 @@ pub struct AdaLayerNorm<B: Backend> {
     pub(crate) modulation: Linear<B>,
 }
 
+/// What an [`AdaLayerNorm`] makes of timestep embeddings: `1 + scale` and `shift`, `[rows, dim]` each.
+#[derive(Clone, Debug)]
+pub struct Modulation<B: Backend> {
+    /// `1 + scale`.
+    pub scale: Tensor<B, 2>,
+    /// `shift`.
+    pub shift: Tensor<B, 2>,
+}
+
+impl<B: Backend> Modulation<B> {
+    /// Row `index` alone, `[1, dim]` each.
+    fn row(&self, index: usize) -> Self {
+        Self { scale: self.scale.clone().narrow(0, index, 1), shift: self.shift.clone().narrow(0, index, 1) }
+    }
+}
+
 impl<B: Backend> AdaLayerNorm<B> {
     fn new(dim: usize, initializer: &Initializer, device: &B::Device) -> Self {
         Self { modulation: LinearConfig::new(dim, 2 * dim).with_initializer(initializer.clone()).init(device) }
     }
 
+    /// The scale and shift of the activated timestep embeddings `time` `[rows, dim]` (SiLU already applied).
+    pub fn modulation(&self, time: Tensor<B, 2>) -> Modulation<B> {
+        let mut parts = linear(&self.modulation, time).chunk(2, 1); // 2 × [rows, dim]
+        let shift = parts.pop().expect("two chunks");
+        let scale = parts.pop().expect("two chunks");
+        Modulation { scale: scale.add_scalar(1.0), shift }
+    }
+
     /// # Shapes
     ///
     /// - `x`: `[batch, tokens, dim]`
-    /// - `time`: `[batch, dim]`, the activated timestep embedding (SiLU already applied)
+    /// - `modulation`: [`modulation`](Self::modulation) of `[batch, dim]` embeddings (one per batch item), or of
+    ///   `[1, dim]` (the same for every item)
     /// - output: `[batch, tokens, dim]`
-    pub fn forward(&self, x: Tensor<B, 3>, time: &Tensor<B, 2>) -> Tensor<B, 3> {
-        let mut parts = linear(&self.modulation, time.clone()).chunk(2, 1); // 2 × [batch, dim]
-        let shift = parts.pop().expect("two chunks");
-        let scale = parts.pop().expect("two chunks");
-        ops::normalize(x, scale.add_scalar(1.0), Some(shift), EPSILON)
+    pub fn forward(&self, x: Tensor<B, 3>, modulation: &Modulation<B>) -> Tensor<B, 3> {
+        ops::normalize(x, modulation.scale.clone(), Some(modulation.shift.clone()), EPSILON)
+    }
+}
+
+/// One block's timestep conditioning: its two [`AdaLayerNorm`]s' [`Modulation`]s.
+#[derive(Clone, Debug)]
+pub struct BlockTime<B: Backend> {
+    /// Before the self-attention.
+    pub self_attention: Modulation<B>,
+    /// Before the cross-attention.
+    pub cross_attention: Modulation<B>,
+}
+
+impl<B: Backend> BlockTime<B> {
+    /// Row `index` alone.
+    pub(crate) fn row(&self, index: usize) -> Self {
+        Self { self_attention: self.self_attention.row(index), cross_attention: self.cross_attention.row(index) }
     }
 }
 
@@ -92,6 +130,14 @@ impl<B: Backend> DenoiserBlock<B> {
         }
     }
 
+    /// This block's conditioning on the activated timestep embeddings `time` `[rows, dim]`.
+    pub fn time(&self, time: Tensor<B, 2>) -> BlockTime<B> {
+        BlockTime {
+            self_attention: self.norm_self.modulation(time.clone()),
+            cross_attention: self.norm_cross.modulation(time),
+        }
+    }
+
     /// The cross-attention's key and value heads of the text context `tokens` `[batch, L, dim]`: what
     /// [`forward`](Self::forward) attends to, the same at every step of a sampling run.
     pub fn cross_keys(&self, tokens: Tensor<B, 3>) -> CrossKeys<B> {
@@ -105,22 +151,22 @@ impl<B: Backend> DenoiserBlock<B> {
     /// # Shapes
     ///
     /// - `x`: `[batch, tokens, dim]`
-    /// - `time`: `[batch, dim]`, the activated timestep embedding
+    /// - `time`: this block's [`time`](Self::time) conditioning, of `[batch, dim]` or `[1, dim]` embeddings
     /// - `context`: the text context, padding `[batch, L]`
     /// - `cross`: this block's [`cross_keys`](Self::cross_keys) of the context's tokens, `[batch, heads, L, d_k]`
     /// - output: `[batch, tokens, dim]`
     pub fn forward(
         &self,
         x: Tensor<B, 3>,
-        time: &Tensor<B, 2>,
+        time: &BlockTime<B>,
         context: &DenoiserContext<B>,
         cross: &CrossKeys<B>,
     ) -> Tensor<B, 3> {
-        let h = self.norm_self.forward(x.clone(), time);
+        let h = self.norm_self.forward(x.clone(), &time.self_attention);
         let attention = &self.self_attention;
         let (key, value) = (heads(attention, &attention.key, h.clone()), heads(attention, &attention.value, h.clone()));
         let x = x + self.dropout.forward(attend(attention, h, key, value, None));
-        let h = self.norm_cross.forward(x.clone(), time);
+        let h = self.norm_cross.forward(x.clone(), &time.cross_attention);
         let mask = Some(context.padding.clone());
         let x =
             x + self.dropout.forward(attend(&self.cross_attention, h, cross.key.clone(), cross.value.clone(), mask));

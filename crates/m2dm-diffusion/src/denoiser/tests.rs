@@ -377,3 +377,28 @@ fn the_context_holds_each_blocks_cross_keys() {
         assert_eq!(floats(cross.value.clone()), floats(fresh.value));
     }
 }
+
+/// A time conditioning computed for several steps at once gives, row by row, the output of each step computed
+/// alone, for every item of a batch (the sampler's use); one of another batch size is refused.
+#[test]
+fn the_steps_conditioning_is_computed_once_and_read_by_row() {
+    let device = Default::default();
+    let model = tiny::<TestBackend>(&device);
+    let context = model.context(&text(&[4, 2, 3], 4, 5, &device), flags(&[false, true, false], &device));
+    let all = model.time(steps(&[100, 61, 7, 1], &device));
+    assert_eq!((all.rows(), all.blocks.len()), (4, model.blocks.len()));
+    for (index, t) in [100i64, 61, 7, 1].into_iter().enumerate() {
+        let alone = model.forward_with_context(x_t(3, 9, &device), steps(&[t; 3], &device), &context);
+        let row = model.forward_at(x_t(3, 9, &device), &all.row(index), &context);
+        assert_eq!(floats(row), floats(alone), "step {t}");
+    }
+}
+
+#[test]
+#[should_panic(expected = "a time conditioning of 2 rows for 3 sequences")]
+fn a_time_conditioning_for_another_batch_size_panics() {
+    let device = Default::default();
+    let model = tiny::<TestBackend>(&device);
+    let context = model.context(&text(&[4, 2, 3], 4, 5, &device), flags(&[false; 3], &device));
+    let _ = model.forward_at(x_t(3, 9, &device), &model.time(steps(&[5, 9], &device)), &context);
+}
