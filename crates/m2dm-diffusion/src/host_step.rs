@@ -50,12 +50,13 @@ impl StepConstants {
     pub(crate) fn new(tr: &TransitionLogs) -> Self {
         let (at_t, at_s, step) = (&tr.at_t, &tr.at_s, &tr.step);
         let regular = at_t.beta.len();
-        let exp_sum = |a: &[f32], b: &[f32]| -> Vec<f32> { a.iter().zip(b).map(|(a, b)| (a + b).exp()).collect() };
+        let exp_sum = |a: &[f32], b: &[f32]| -> Vec<f32> { a.par_iter().zip(b).map(|(a, b)| (a + b).exp()).collect() };
         Self {
             log_q_regular: at_t.beta.clone(),
             log_q_own: at_t.beta.iter().zip(&at_t.keep).map(|(&beta, &keep)| beta + (keep - beta)).collect(),
             log_q_mask: at_t.gamma.clone(),
             sums: (0..regular)
+                .into_par_iter()
                 .map(|k| {
                     [
                         (step.alpha[k] + at_s.beta[k]).exp(),

@@ -38,6 +38,7 @@
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
 use m2dm_core::ops;
+use rayon::prelude::*;
 
 use crate::{Coefficients, PerCodeSchedule};
 
@@ -117,9 +118,11 @@ pub(crate) struct CoefficientLogs {
 }
 
 impl CoefficientLogs {
-    /// The logs of one set of coefficients per regular category, each computed in f64 and rounded once.
+    /// The logs of one set of coefficients per regular category, each computed in f64 and rounded once (in
+    /// parallel: the sampler's host step asks for 12 · K' of them at every step).
     fn new(coefficients: &[Coefficients]) -> Self {
-        let logs = |f: &dyn Fn(&Coefficients) -> f64| coefficients.iter().map(|c| clamped_ln(f(c))).collect();
+        let logs =
+            |f: &(dyn Fn(&Coefficients) -> f64 + Sync)| coefficients.par_iter().map(|c| clamped_ln(f(c))).collect();
         Self {
             alpha: logs(&|c| c.alpha),
             beta: logs(&|c| c.beta),
@@ -334,8 +337,8 @@ impl<B: Backend> LogSchedule<B> {
     pub(crate) fn jump_logs(&self, t: usize, s: usize) -> TransitionLogs {
         assert!(s < t && t <= self.steps(), "a jump needs 0 <= s < t <= T = {}, got s = {s}, t = {t}", self.steps());
         let regular = self.num_regular();
-        let coefficients = |f: &dyn Fn(usize) -> Coefficients| {
-            let values: Vec<Coefficients> = (0..regular).map(f).collect();
+        let coefficients = |f: &(dyn Fn(usize) -> Coefficients + Sync)| {
+            let values: Vec<Coefficients> = (0..regular).into_par_iter().map(f).collect();
             CoefficientLogs::new(&values)
         };
         TransitionLogs {
