@@ -314,8 +314,8 @@ fn bench_diffusion(args: BenchDiffusionArgs) -> anyhow::Result<ExitCode> {
         let peak = peak_rss_mib();
         peaks.push(peak);
         eprintln!(
-            "sample: median {:.4} s per call, {:.4} s per motion ({:.2} motions/s)",
-            bench.per_call.median_s, bench.per_motion.median_s, bench.per_motion.per_second
+            "sample: median {:.4} s per call, {:.4} s per motion ({:.2} motions/s); the first call (packing the weights) {:.4} s",
+            bench.per_call.median_s, bench.per_motion.median_s, bench.per_motion.per_second, bench.first_call_s
         );
         Some(json!({
             "batch": bench.batch,
@@ -323,6 +323,7 @@ fn bench_diffusion(args: BenchDiffusionArgs) -> anyhow::Result<ExitCode> {
             "guidance": bench.guidance,
             "warmup": bench.warmup,
             "iters": bench.per_call.iters,
+            "first_call_s": bench.first_call_s,
             "per_call": timing_json(&bench.per_call, "calls_per_s"),
             "per_motion": timing_json(&bench.per_motion, "motions_per_s"),
             "mean_tokens": bench.mean_tokens,

@@ -17,6 +17,7 @@ use burn::module::{AutodiffModule, Module};
 use burn::optim::{GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Bool, Int, Tensor, TensorData};
+use m2dm_core::ops::PackedWeights;
 use m2dm_core::optim::FusedAdam;
 use m2dm_core::timing::Timing;
 use m2dm_text::Vocabulary;
@@ -149,6 +150,9 @@ pub struct SampleBench {
     pub guidance: f32,
     /// Untimed calls run first (the first draws the lazy parameters).
     pub warmup: usize,
+    /// Seconds of the first call, warm-up or not: the one that packs the weights on the CPU backend (the lazy
+    /// parameters are drawn before it).
+    pub first_call_s: f64,
     /// Seconds per call of [`sample`]; `per_second` is calls per second.
     pub per_call: Timing,
     /// Seconds per motion (a call's time over the batch); `per_second` is motions per second.
@@ -159,7 +163,8 @@ pub struct SampleBench {
 
 /// Times [`sample`] (what `m2dm generate` runs) of `requests` as one batch with `config` (its `steps`, `None`
 /// being all `T`): `warmup` untimed calls, then `iters` timed ones, each with the config's seed plus the call's
-/// index.
+/// index. As a loaded generator does, the calls share one [`PackedWeights`]: on the CPU backend the first packs the
+/// weights ([`first_call_s`](SampleBench::first_call_s)) and the others reuse the packing.
 ///
 /// # Errors
 ///
@@ -177,14 +182,25 @@ pub fn sample_latency<B: Backend, M: Denoise<B>>(
     if iters == 0 {
         return Err(Error::Data("no timed iterations".into()));
     }
+    // The lazy parameters are drawn outside the timed calls: one forward pass of one step.
+    let first = SampleConfig { steps: Some(1), ..config.clone() };
+    sample(model, schedule, &requests[..requests.len().min(1)], &first, device)?;
+    B::sync(device)?;
+    let packed = PackedWeights::new();
     let mut times = Vec::with_capacity(iters);
-    let mut mean_tokens = f64::NAN;
+    let (mut mean_tokens, mut first_call_s) = (f64::NAN, f64::NAN);
     for i in 0..warmup + iters {
         let call = SampleConfig { seed: config.seed.wrapping_add(i as u64), ..config.clone() };
         let started = Instant::now();
-        let sampled = sample(model, schedule, requests, &call, device)?;
+        let sampled = {
+            let _frozen = packed.freeze();
+            sample(model, schedule, requests, &call, device)?
+        };
         B::sync(device)?;
         let elapsed = started.elapsed().as_secs_f64();
+        if i == 0 {
+            first_call_s = elapsed;
+        }
         if i >= warmup {
             times.push(elapsed);
         }
@@ -197,6 +213,7 @@ pub fn sample_latency<B: Backend, M: Denoise<B>>(
         diffusion_steps: schedule.steps(),
         guidance: config.guidance,
         warmup,
+        first_call_s,
         per_call,
         per_motion: per_call.per_item(requests.len()),
         mean_tokens,
@@ -339,6 +356,7 @@ mod tests {
         let bench = sample_latency(&trained.model, &schedule, &requests, &config, 1, 2, &device).unwrap();
         assert_eq!((bench.batch, bench.steps, bench.diffusion_steps, bench.warmup), (3, 4, 100, 1));
         assert_eq!((bench.per_call.iters, bench.per_motion.iters), (2, 2));
+        assert!(bench.first_call_s > 0.0 && bench.first_call_s.is_finite());
         assert!((bench.per_motion.median_s * 3.0 - bench.per_call.median_s).abs() < 1e-12);
         assert!((1.0..=12.0).contains(&bench.mean_tokens), "{}", bench.mean_tokens);
         let guided = SampleConfig { guidance: 2.0, steps: None, ..config.clone() };

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::backend::Backend;
 use m2dm_core::kinematics::recover_from_ric;
+use m2dm_core::ops::PackedWeights;
 use m2dm_core::run::RunDir;
 use m2dm_core::{Features, Joints, MotionLayout};
 use m2dm_diffusion::LogSchedule;
@@ -34,10 +35,15 @@ impl Motion {
 }
 
 /// A loaded diffusion run with its VQ-VAE, on one device: everything generation needs.
+///
+/// On the CPU backend it keeps the denoiser's weights packed for its products after the first sampling call
+/// ([`PackedWeights`]), so that later calls skip the packing (for the paper's model, 190 MB of copies, some 50 ms a
+/// call); the packed copies stay in memory while the generator lives.
 pub struct Generator<B: Backend> {
     diffusion: TrainedDiffusion<B>,
     vq: TrainedVq<B>,
     schedule: LogSchedule<B>,
+    packed: PackedWeights,
     dir: PathBuf,
     device: B::Device,
 }
@@ -60,12 +66,19 @@ impl<B: Backend> Generator<B> {
             return Err(Error::CodebookMismatch { path: dir.to_path_buf(), denoiser, vq: vq.model.codebook_size() });
         }
         let schedule = diffusion.log_schedule(device);
-        Ok(Generator { diffusion, vq, schedule, dir: dir.to_path_buf(), device: device.clone() })
+        let packed = PackedWeights::new();
+        Ok(Generator { diffusion, vq, schedule, packed, dir: dir.to_path_buf(), device: device.clone() })
     }
 
     /// The diffusion run.
     pub fn diffusion(&self) -> &TrainedDiffusion<B> {
         &self.diffusion
+    }
+
+    /// The denoiser's weights packed for the CPU backend's products, kept between sampling calls;
+    /// [`clear`](PackedWeights::clear) it to give the memory back (the next call packs again).
+    pub fn packed_weights(&self) -> &PackedWeights {
+        &self.packed
     }
 
     /// The VQ-VAE that decodes its tokens.
@@ -152,6 +165,7 @@ impl<B: Backend> Generator<B> {
     /// # Errors
     /// What the sampler refuses (an empty batch, a length out of range, bad settings).
     pub fn sample_batch(&self, requests: &[SampleRequest], config: &SampleConfig) -> Result<Vec<Sampled>> {
+        let _frozen = self.packed.freeze();
         Ok(sample(&self.diffusion.model, &self.schedule, requests, config, &self.device)?)
     }
 
@@ -166,6 +180,7 @@ impl<B: Backend> Generator<B> {
         seeds: &[u64],
         config: &SampleConfig,
     ) -> Result<Vec<Sampled>> {
+        let _frozen = self.packed.freeze();
         Ok(sample_seeded(&self.diffusion.model, &self.schedule, requests, seeds, config, &self.device)?)
     }
 

@@ -41,11 +41,67 @@ use burn::tensor::{Tensor, backend::Backend};
 #[must_use = "the weights are frozen only while the guard lives"]
 pub fn frozen_weights() -> FrozenWeights {
     #[cfg(feature = "ndarray")]
-    frozen::enter();
+    frozen::enter(None);
     FrozenWeights { _thread: PhantomData }
 }
 
-/// The guard of [`frozen_weights`]; not `Send`, as the scope it holds open is its thread's.
+/// Packed weights kept from one frozen scope to the next: whoever keeps a model loaded to sample from it again (a
+/// [`Generator`](https://docs.rs/m2dm-pipeline), a server) holds one beside it and opens its scopes with
+/// [`freeze`](Self::freeze), so that only the first sampling call packs the weights and the later ones reuse the
+/// packing. It holds the packed copies (as much memory as the weights packed: for the paper's denoiser, 190 MB of
+/// its 315 MB) and the weights' buffers until it is dropped or [`clear`](Self::clear)ed.
+///
+/// Clones share the packing; it may be used from any thread. It holds nothing on backends other than
+/// `NdArray<f32>`.
+#[derive(Clone, Default)]
+pub struct PackedWeights {
+    #[cfg(feature = "ndarray")]
+    store: frozen::Store,
+}
+
+impl PackedWeights {
+    /// An empty store.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// [`frozen_weights`], with the packings kept in (and taken from) this store rather than dropped with the
+    /// guard.
+    #[must_use = "the weights are frozen only while the guard lives"]
+    pub fn freeze(&self) -> FrozenWeights {
+        #[cfg(feature = "ndarray")]
+        frozen::enter(Some(std::sync::Arc::clone(&self.store)));
+        FrozenWeights { _thread: PhantomData }
+    }
+
+    /// How many weights it holds packed.
+    pub fn len(&self) -> usize {
+        #[cfg(feature = "ndarray")]
+        return frozen::lock(&self.store).len();
+        #[cfg(not(feature = "ndarray"))]
+        0
+    }
+
+    /// Whether it holds no packed weight.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Drops the packed weights (a model's weights were replaced, or memory is wanted back).
+    pub fn clear(&self) {
+        #[cfg(feature = "ndarray")]
+        frozen::lock(&self.store).clear();
+    }
+}
+
+impl std::fmt::Debug for PackedWeights {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PackedWeights").field("packed", &self.len()).finish()
+    }
+}
+
+/// The guard of [`frozen_weights`] and [`PackedWeights::freeze`]; not `Send`, as the scope it holds open is its
+/// thread's.
 #[derive(Debug)]
 pub struct FrozenWeights {
     _thread: PhantomData<*const ()>,
@@ -324,6 +380,39 @@ mod tests {
         }
         assert_eq!(frozen::len(), 0, "the packings outlived the scope");
         assert_eq!(values(affine(x, w, Some(b))), plain);
+    }
+
+    /// A store keeps its packings from one scope to the next, on any thread, and serves the plain scopes opened
+    /// inside its own (the sampler's, inside a `Generator`'s); the thread's own cache is not used meanwhile.
+    #[test]
+    #[cfg(feature = "ndarray")]
+    fn a_store_keeps_the_packing_between_scopes() {
+        let (x, w, b) = (random::<Cpu, 2>([49, 40]), random::<Cpu, 2>([40, 37]), random::<Cpu, 1>([37]));
+        let plain = values(affine(x.clone(), w.clone(), Some(b.clone())));
+        let store = PackedWeights::new();
+        assert!(store.is_empty());
+        for _call in 0..2 {
+            let _scope = store.freeze();
+            let _sampler = frozen_weights();
+            assert_close(&values(affine(x.clone(), w.clone(), Some(b.clone()))), &plain, 1e-4);
+            assert_eq!((store.len(), frozen::len()), (1, 0));
+        }
+        assert_eq!(store.len(), 1, "the packing went with the scope");
+        let shared = store.clone();
+        let (x2, w2) = (x.clone(), w.clone());
+        let other_thread = std::thread::spawn(move || {
+            let _scope = shared.freeze();
+            values(affine(x2, w2, None))
+        });
+        assert_close(&other_thread.join().expect("no panic"), &values(affine(x.clone(), w.clone(), None)), 1e-4);
+        assert_eq!(store.len(), 1, "the other thread packed the same weight again");
+        {
+            let _plain = frozen_weights();
+            let _ = affine(x.clone(), w.clone().mul_scalar(3.0), None);
+            assert_eq!((store.len(), frozen::len()), (1, 1), "a plain scope used the store");
+        }
+        store.clear();
+        assert!(store.is_empty());
     }
 
     /// A weight written to inside the scope is a new buffer, packed again: the products follow the new values.

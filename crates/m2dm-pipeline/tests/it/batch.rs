@@ -48,3 +48,21 @@ fn a_bad_request_fails_alone_in_its_batch() {
     assert!(matches!(out[1], Err(Error::EmptyText)), "{:?}", out[1].as_ref().err());
     assert!(matches!(out[2], Err(Error::Length { frames: 42, .. })), "{:?}", out[2].as_ref().err());
 }
+
+/// A generator keeps the denoiser's packed weights after its first call, and the kept packing changes no result: a
+/// call after it, and one after clearing it, sample the same ids.
+#[test]
+fn the_packed_weights_are_kept_between_calls_and_change_nothing() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
+    let generator = m2dm_pipeline::Generator::<burn::backend::NdArray<f32>>::load(&dir, &Default::default()).unwrap();
+    let config = SampleConfig { steps: Some(6), seed: 4, ..SampleConfig::default() };
+    assert!(generator.packed_weights().is_empty());
+    let first = generator.sample("a person walks forward", Some(40), &config).unwrap();
+    let packed = generator.packed_weights().len();
+    assert!(packed > 0, "nothing was kept packed");
+    let second = generator.sample("a person walks forward", Some(40), &config).unwrap();
+    assert_eq!(generator.packed_weights().len(), packed, "the second call packed again");
+    generator.packed_weights().clear();
+    let third = generator.sample("a person walks forward", Some(40), &config).unwrap();
+    assert_eq!((&first, &first), (&second, &third));
+}
