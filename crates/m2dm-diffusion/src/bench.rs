@@ -150,8 +150,8 @@ pub struct SampleBench {
     pub guidance: f32,
     /// Untimed calls run first (the first draws the lazy parameters).
     pub warmup: usize,
-    /// Seconds of the first call, warm-up or not: the one that packs the weights on the CPU backend (the lazy
-    /// parameters are drawn before it).
+    /// Seconds of the first call, warm-up or not: the one that packs the weights on the CPU backend (and draws
+    /// the lazy parameters of fresh weights).
     pub first_call_s: f64,
     /// Seconds per call of [`sample`]; `per_second` is calls per second.
     pub per_call: Timing,
@@ -182,10 +182,6 @@ pub fn sample_latency<B: Backend, M: Denoise<B>>(
     if iters == 0 {
         return Err(Error::Data("no timed iterations".into()));
     }
-    // The lazy parameters are drawn outside the timed calls: one forward pass of one step.
-    let first = SampleConfig { steps: Some(1), ..config.clone() };
-    sample(model, schedule, &requests[..requests.len().min(1)], &first, device)?;
-    B::sync(device)?;
     let packed = PackedWeights::new();
     let mut times = Vec::with_capacity(iters);
     let (mut mean_tokens, mut first_call_s) = (f64::NAN, f64::NAN);

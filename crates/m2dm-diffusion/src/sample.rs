@@ -243,7 +243,8 @@ fn sample_with<B: Backend, M: Denoise<B>>(
 
     let times = config.step_times(schedule.steps());
     // The timestep's part of the model for every step visited (all but the last time, 0), before the weights are
-    // frozen: each of its weights is used once, in one product for all steps.
+    // frozen: each of its weights is used once, in one product for all steps (a caller's longer-lived scope, a
+    // Generator's, packs them too, and the text encoder's, for its next calls).
     let visited: Vec<i64> = times[..times.len() - 1].iter().map(|&t| t as i64).collect();
     let count = visited.len();
     let time = model.time(Tensor::from_data(TensorData::new(visited, [count]), device));
