@@ -102,8 +102,14 @@ pub(super) fn frozen_affine<B: Backend>(
     }
     let (Ok(x), Ok(weight)) = (array(x), array(weight)) else { unreachable!("both are f32 (checked above)") };
     let bias = bias.map(|b| match array(b) {
-        Ok(b) => b.iter().copied().collect::<Vec<f32>>(),
+        Ok(b) => b,
         Err(_) => unreachable!("the bias is f32 (checked above)"),
+    });
+    // A layer's bias is one contiguous row, read in place (an iterator over a dynamic-rank array costs several
+    // nanoseconds an element: a millisecond a sampling step).
+    let bias = bias.as_ref().map(|b| match b.as_slice() {
+        Some(values) => std::borrow::Cow::Borrowed(values),
+        None => std::borrow::Cow::Owned(b.iter().copied().collect::<Vec<f32>>()),
     });
     let packed = super::frozen::packed(&weight);
     let x = x.view().into_dimensionality::<Ix2>().expect("x has two dimensions");
