@@ -11,6 +11,8 @@
 //! added one after another, with fused multiply-adds where the CPU has them: the result of a row does not depend on
 //! the other rows or the number of threads.
 
+use std::mem::MaybeUninit;
+
 use ndarray::parallel::prelude::*;
 use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis};
 use rayon::prelude::ParallelSliceMut;
@@ -80,10 +82,12 @@ pub(crate) fn product(x: &ArrayView2<'_, f32>, w: &PackedWeight, bias: Option<&[
     }
     assert!(k == 0 || m == 0 || x.ncols() == 1 || x.strides()[1] == 1, "packed product: rows of x are not contiguous");
     let rows: Vec<&[f32]> = x.rows().into_iter().map(|r| r.to_slice().expect("contiguous rows")).collect();
-    let mut out = Array2::<f32>::zeros((m, w.n));
     if m == 0 || w.n == 0 {
-        return out;
+        return Array2::zeros((m, w.n));
     }
+    // Not cleared first: clearing is a serial pass over the output (1.6 MB for the denoiser's logits) while the
+    // other threads wait, and `block` writes every element before it adds to it.
+    let mut out = Array2::<f32>::uninit((m, w.n));
     let panels = w.n.div_ceil(NR);
     let row_blocks = m.div_ceil(ROW_BLOCK);
     // Enough pieces for the threads to share (four each), and none wider than MAX_PANELS panels.
@@ -100,7 +104,12 @@ pub(crate) fn product(x: &ArrayView2<'_, f32>, w: &PackedWeight, bias: Option<&[
             },
         );
     });
-    out
+    #[allow(unsafe_code)]
+    // SAFETY: the row blocks cover the rows of `out` and their pieces its columns, and `block` writes each element
+    // of its piece in its first slice of `k` (for `k = 0`, the one slice, with an empty panel: zeros or the bias).
+    unsafe {
+        out.assume_init()
+    }
 }
 
 /// Depth of `k` a block goes through at a time: a panel's slice is `DEPTH × NR` floats (16 KiB).
@@ -114,7 +123,7 @@ fn block(
     w: &PackedWeight,
     panels: std::ops::Range<usize>,
     bias: Option<&[f32]>,
-    out: &mut ArrayViewMut2<'_, f32>,
+    out: &mut ArrayViewMut2<'_, MaybeUninit<f32>>,
 ) {
     let first = panels.start;
     for k0 in (0..w.k.max(1)).step_by(DEPTH) {
@@ -134,11 +143,17 @@ fn block(
                     let dest = &mut row.as_slice_mut().expect("a row of a row-major block")[col0..col0 + width];
                     // The first slice of k writes (with the bias), each later one adds to what is there.
                     if k0 > 0 {
-                        dest.iter_mut().zip(values).for_each(|(d, v)| *d += v);
+                        #[allow(unsafe_code)]
+                        // SAFETY: the slice at k0 = 0 wrote this tile's elements, and only this call writes them.
+                        dest.iter_mut().zip(values).for_each(|(d, v)| unsafe { *d.assume_init_mut() += v });
                     } else if let Some(b) = bias {
-                        dest.iter_mut().zip(values).zip(b).for_each(|((d, v), b)| *d = v + b);
+                        dest.iter_mut().zip(values).zip(b).for_each(|((d, v), b)| {
+                            d.write(v + b);
+                        });
                     } else {
-                        dest.copy_from_slice(&values[..width]);
+                        dest.iter_mut().zip(values).for_each(|(d, &v)| {
+                            d.write(v);
+                        });
                     }
                 }
             }
