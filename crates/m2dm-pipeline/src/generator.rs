@@ -36,9 +36,10 @@ impl Motion {
 
 /// A loaded diffusion run with its VQ-VAE, on one device: everything generation needs.
 ///
-/// On the CPU backend it keeps the denoiser's weights packed for its products after the first sampling call
-/// ([`PackedWeights`]), so that later calls skip the packing (for the paper's model, 190 MB of copies, some 50 ms a
-/// call); the packed copies stay in memory while the generator lives.
+/// On the CPU backend it keeps the weights of its sampling products packed after the first sampling call
+/// ([`PackedWeights`]), so that later calls skip the packing (without it, each call packed the paper denoiser's
+/// 190 MB of per-step weights again, some 50 ms); the packed copies, about 300 MB for the paper's model (the text
+/// encoder's and the timestep layers' too), stay in memory while the generator lives.
 pub struct Generator<B: Backend> {
     diffusion: TrainedDiffusion<B>,
     vq: TrainedVq<B>,

@@ -48,8 +48,9 @@ pub fn frozen_weights() -> FrozenWeights {
 /// Packed weights kept from one frozen scope to the next: whoever keeps a model loaded to sample from it again (a
 /// [`Generator`](https://docs.rs/m2dm-pipeline), a server) holds one beside it and opens its scopes with
 /// [`freeze`](Self::freeze), so that only the first sampling call packs the weights and the later ones reuse the
-/// packing. It holds the packed copies (as much memory as the weights packed: for the paper's denoiser, 190 MB of
-/// its 315 MB) and the weights' buffers until it is dropped or [`clear`](Self::clear)ed.
+/// packing. It holds the packed copies (as much memory as the weights packed: about 300 MB for the paper's model,
+/// every weight a sampling call multiplies by) and the weights' buffers until it is dropped or
+/// [`clear`](Self::clear)ed.
 ///
 /// Clones share the packing; it may be used from any thread. It holds nothing on backends other than
 /// `NdArray<f32>`.
