@@ -37,7 +37,7 @@
 //! [`Denoiser::time`] computes it for a set of steps at once, one product per layer for all of them: a sampling
 //! run asks for the steps it visits before the first, and [`Denoiser::forward_at`] reads a step's row. Computed a
 //! step at a time, each of the 24 AdaLN layers was a product of one row by a `dim × 2·dim` weight at every step: on
-//! the CPU about 4% of a paper-sized step, reading 50 MB of weights for 25 thousand multiply-adds a layer.
+//! the CPU about 4% of a paper-sized step, memory-bound (50 MB of weights read for 12.6 M multiply-adds).
 
 mod block;
 #[cfg(test)]
