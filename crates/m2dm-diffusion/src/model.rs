@@ -80,6 +80,7 @@ pub trait DenoiserWithText<B: Backend> {
 
 impl<B: Backend, M: DenoiserWithText<B>> Denoise<B> for M {
     type Context = DenoiserContext<B>;
+    type Time = TimeConditioning<B>;
 
     fn num_codes(&self) -> usize {
         self.denoiser().num_codes()
@@ -96,8 +97,6 @@ impl<B: Backend, M: DenoiserWithText<B>> Denoise<B> for M {
     fn context(&self, text: &TextFeatures<B>, drop_text: Tensor<B, 1, Bool>) -> DenoiserContext<B> {
         self.denoiser().context(text, drop_text)
     }
-
-    type Time = TimeConditioning<B>;
 
     fn time(&self, t: Tensor<B, 1, Int>) -> TimeConditioning<B> {
         self.denoiser().time(t)

@@ -480,6 +480,8 @@ mod tests {
     impl Denoise<TestBackend> for Oracle {
         /// The rows' drop flags.
         type Context = Tensor<TestBackend, 1, Bool>;
+        /// It does not depend on the step.
+        type Time = ();
 
         fn num_codes(&self) -> usize {
             self.codes
@@ -501,9 +503,6 @@ mod tests {
         ) -> Tensor<TestBackend, 1, Bool> {
             drop_text
         }
-        /// It does not depend on the step.
-        type Time = ();
-
         fn time(&self, _t: Tensor<TestBackend, 1, Int>) {}
         fn time_row(&self, _time: &(), _index: usize) {}
         fn log_x0_with_context(
@@ -624,6 +623,8 @@ mod tests {
 
     impl Denoise<TestBackend> for Wave {
         type Context = Tensor<TestBackend, 1, Bool>;
+        /// The steps, on the host.
+        type Time = Vec<i64>;
 
         fn num_codes(&self) -> usize {
             self.codes
@@ -645,9 +646,6 @@ mod tests {
         ) -> Tensor<TestBackend, 1, Bool> {
             drop_text
         }
-        /// The steps, on the host.
-        type Time = Vec<i64>;
-
         fn time(&self, t: Tensor<TestBackend, 1, Int>) -> Vec<i64> {
             t.into_data().convert::<i64>().iter::<i64>().collect()
         }
