@@ -228,6 +228,32 @@ mod wgpu_vs_ndarray {
         );
     }
 
+    /// The same denoiser as the sampler runs it: the timestep's conditioning of four steps computed at once
+    /// (`Denoiser::time`), and the batch at one of them through its row, a `[1, dim]` scale and shift broadcast over
+    /// the three sequences (`forward_at`). Measured on lavapipe: max |diff| 4.8e-7; tolerance 1e-5.
+    #[test]
+    fn denoiser_tiny_at_one_step_of_a_time_conditioning() {
+        let text = eq::pseudo_random([3, 6, 16], 31);
+        let pad = TensorData::new((0..18).map(|i| (10..12).contains(&i)).collect::<Vec<bool>>(), [3, 6]);
+        let ids = TensorData::new((0..36).map(|i| ((i * 5) % 14) as i64).collect::<Vec<i64>>(), [3, 12]);
+        let steps = TensorData::new(vec![100i64, 64, 29, 1], [4]);
+        let drop = TensorData::new(vec![false, true, false], [3]);
+        assert_equivalent!("denoiser tiny, one step of four", Tolerance::abs(1e-5),
+            build: |device| DenoiserConfig::tiny(12, 16).init(device),
+            run: |model, device| {
+                let tokens = Tensor::<_, 3>::from_data(text.clone(), device);
+                let features = TextFeatures {
+                    pooled: tokens.clone().mean_dim(1).squeeze_dim::<2>(1),
+                    tokens,
+                    padding: Tensor::from_data(pad.clone(), device),
+                };
+                let context = model.context(&features, Tensor::from_data(drop.clone(), device));
+                let time = model.time(Tensor::from_data(steps.clone(), device));
+                model.forward_at(Tensor::from_data(ids.clone(), device), &time.row(2), &context)
+            },
+        );
+    }
+
     /// The diffusion process (m2dm-diffusion `process`), K = 5 with per-code schedules (λ = 1): the posterior
     /// p(x_{t−1} | x_t) of a soft p(x0) at steps 1, 37 and 100 for every x_t id, then q(x_t | x0), as probabilities.
     /// Measured on lavapipe: max |diff| 6.0e-7 (probabilities up to 1); tolerance 1e-5.
