@@ -62,25 +62,22 @@ pub(super) fn active() -> bool {
 pub(super) fn packed(weight: &Array) -> Arc<PackedWeight> {
     let key = (weight.as_ptr() as usize, weight.shape().to_vec(), weight.strides().to_vec());
     let store = SCOPE.with_borrow(|s| s.open.iter().rev().find_map(Clone::clone));
-    let found = match &store {
-        Some(store) => lock(store).get(&key).map(|(_, p)| Arc::clone(p)),
-        None => SCOPE.with_borrow(|s| s.packed.get(&key).map(|(_, p)| Arc::clone(p))),
-    };
-    if let Some(found) = found {
+    if let Some(found) = with_cache(store.as_ref(), |cache| cache.get(&key).map(|(_, p)| Arc::clone(p))) {
         return found;
     }
     let view = weight.view().into_dimensionality::<Ix2>().expect("a weight has two dimensions");
     let packed = Arc::new(PackedWeight::new(&view));
     let entry = (weight.clone(), Arc::clone(&packed));
-    match &store {
-        Some(store) => {
-            lock(store).insert(key, entry);
-        }
-        None => {
-            SCOPE.with_borrow_mut(|s| s.packed.insert(key, entry));
-        }
-    }
+    with_cache(store.as_ref(), |cache| cache.insert(key, entry));
     packed
+}
+
+/// `f` of the cache the open scope packs into: `store`, or this thread's own.
+fn with_cache<R>(store: Option<&Store>, f: impl FnOnce(&mut Cache) -> R) -> R {
+    match store {
+        Some(store) => f(&mut lock(store)),
+        None => SCOPE.with_borrow_mut(|s| f(&mut s.packed)),
+    }
 }
 
 /// The store's cache; a thread that panicked while holding it left it whole (entries are inserted whole).
