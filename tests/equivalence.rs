@@ -198,6 +198,21 @@ mod wgpu_vs_ndarray {
         );
     }
 
+    /// Text features of `tokens` `[batch, L, width]` with the padding mask `pad` `[batch, L]`, the tokens' mean as
+    /// the pooled vector, on `device`.
+    fn text_features<B: burn::tensor::backend::Backend>(
+        tokens: &TensorData,
+        pad: &TensorData,
+        device: &B::Device,
+    ) -> TextFeatures<B> {
+        let tokens = Tensor::<B, 3>::from_data(tokens.clone(), device);
+        TextFeatures {
+            pooled: tokens.clone().mean_dim(1).squeeze_dim::<2>(1),
+            tokens,
+            padding: Tensor::from_data(pad.clone(), device),
+        }
+    }
+
     /// The tiny denoiser (m2dm-diffusion, 2 blocks, width 64, K = 12) on 3 sequences of 12 tokens holding codes,
     /// `[PAD]` and `[MASK]`, at steps 3, 87 and 50, with a text context of 6 tokens: row 1's caption is padded after
     /// 3 tokens, row 2's text is dropped (the null context). Output: log p(x0) `[3, 12, 13]`.
@@ -212,12 +227,7 @@ mod wgpu_vs_ndarray {
         assert_equivalent!("denoiser tiny", Tolerance::abs(1e-5),
             build: |device| DenoiserConfig::tiny(12, 16).init(device),
             run: |model, device| {
-                let tokens = Tensor::<_, 3>::from_data(text.clone(), device);
-                let features = TextFeatures {
-                    pooled: tokens.clone().mean_dim(1).squeeze_dim::<2>(1),
-                    tokens,
-                    padding: Tensor::from_data(pad.clone(), device),
-                };
+                let features = text_features(&text, &pad, device);
                 model.forward(
                     Tensor::from_data(ids.clone(), device),
                     Tensor::from_data(steps.clone(), device),
@@ -241,12 +251,7 @@ mod wgpu_vs_ndarray {
         assert_equivalent!("denoiser tiny, one step of four", Tolerance::abs(1e-5),
             build: |device| DenoiserConfig::tiny(12, 16).init(device),
             run: |model, device| {
-                let tokens = Tensor::<_, 3>::from_data(text.clone(), device);
-                let features = TextFeatures {
-                    pooled: tokens.clone().mean_dim(1).squeeze_dim::<2>(1),
-                    tokens,
-                    padding: Tensor::from_data(pad.clone(), device),
-                };
+                let features = text_features(&text, &pad, device);
                 let context = model.context(&features, Tensor::from_data(drop.clone(), device));
                 let time = model.time(Tensor::from_data(steps.clone(), device));
                 model.forward_at(Tensor::from_data(ids.clone(), device), &time.row(2), &context)
