@@ -76,7 +76,7 @@ impl<B: Backend> Generator<B> {
         &self.diffusion
     }
 
-    /// The denoiser's weights packed for the CPU backend's products, kept between sampling calls;
+    /// The weights of its sampling products packed for the CPU backend, kept between sampling calls;
     /// [`clear`](PackedWeights::clear) it to give the memory back (the next call packs again).
     pub fn packed_weights(&self) -> &PackedWeights {
         &self.packed
